@@ -1,0 +1,99 @@
+"""Solver options: regulator weights, tolerances, line search, barrier continuation."""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Optional
+
+import numpy as np
+
+from . import discretize
+
+
+@dataclasses.dataclass(frozen=True)
+class Options:
+    """Options of :func:`pronto_jax.solve` (keyword arguments with defaults).
+
+    Regulator (projection operator) weights, each a scalar, a vector (diagonal)
+    or a matrix; ``None`` is the identity:
+        Q_r (n, n), R_r (m, m), P_r1 (n, n).
+    Newton loop:
+        tol: convergence when the Newton decrement ``−Dh·ζ/2 < tol`` at the last
+            barrier stage; stage_tol for the earlier stages.
+        max_iter: iterations in all (every stage together; the history length).
+    Armijo line search: armijo_c (0.4), armijo_beta (0.7), max_backtracks (40).
+    Barrier continuation (only for problems with constraints): ``eps`` and
+    ``delta`` shrink geometrically from ``*_start`` to ``*_end`` over
+    ``barrier_stages`` stages (an optax exponential-decay schedule), each stage
+    warm-started from the last. The optimum is that of the final ``eps_end``,
+    ``delta_end`` barrier problem.
+        divergence_threshold: an iterate with ``|x| >`` this is treated as diverged.
+        integrator: "rk4" (default), "tsit5", "heun", "euler" or a diffrax.AbstractERK.
+    """
+
+    Q_r: Any = None
+    R_r: Any = None
+    P_r1: Any = None
+    tol: float = 1e-9
+    stage_tol: float = 1e-4
+    max_iter: int = 100
+    armijo_c: float = 0.4
+    armijo_beta: float = 0.7
+    max_backtracks: int = 40
+    eps_start: float = 1.0
+    eps_end: float = 1e-3
+    delta_start: float = 0.5
+    delta_end: float = 1e-2
+    barrier_stages: int = 4
+    divergence_threshold: float = 1e10
+    integrator: Any = "rk4"
+
+    def __post_init__(self):
+        def positive(name, lo=0.0, hi=math.inf, open_hi=False):
+            v = getattr(self, name)
+            ok = isinstance(v, (int, float, np.floating, np.integer)) and not isinstance(v, bool)
+            ok = ok and math.isfinite(float(v)) and lo < float(v) and (float(v) < hi if open_hi else float(v) <= hi)
+            if not ok:
+                raise ValueError(f"Options.{name}: expected a finite number in ({lo}, {hi}{')' if open_hi else ']'}, got {v!r}")
+
+        for name in ("tol", "stage_tol", "eps_start", "eps_end", "delta_start", "delta_end", "divergence_threshold"):
+            positive(name)
+        positive("armijo_c", 0.0, 1.0, open_hi=True)
+        positive("armijo_beta", 0.0, 1.0, open_hi=True)
+        for name in ("max_iter", "max_backtracks", "barrier_stages"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"Options.{name}: expected a positive integer, got {v!r}")
+        discretize.tableau(self.integrator)  # validates the integrator
+
+    def replace(self, **changes) -> "Options":
+        return dataclasses.replace(self, **changes)
+
+    def weight(self, name: str, size: int) -> np.ndarray:
+        """The weight ``name`` as a symmetric positive definite ``(size, size)`` matrix."""
+        w = getattr(self, name)
+        if w is None:
+            return np.eye(size)
+        a = np.asarray(w, dtype=float)
+        if a.ndim == 0:
+            a = a * np.eye(size)
+        elif a.ndim == 1:
+            if a.shape[0] != size:
+                raise ValueError(f"Options.{name}: expected {size} diagonal entries, got {a.shape[0]}")
+            a = np.diag(a)
+        elif a.shape != (size, size):
+            raise ValueError(f"Options.{name}: expected shape ({size}, {size}), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"Options.{name}: expected finite entries")
+        a = 0.5 * (a + a.T)
+        if np.linalg.eigvalsh(a).min() <= 0:
+            raise ValueError(f"Options.{name}: expected a positive definite weight")
+        return a
+
+    def schedules(self, has_constraints: bool):
+        """Barrier ``(eps (S,), delta (S,))`` for each continuation stage."""
+        from .barrier import schedule
+
+        stages = self.barrier_stages if has_constraints else 1
+        return (schedule(self.eps_start, self.eps_end, stages),
+                schedule(self.delta_start, self.delta_end, stages))

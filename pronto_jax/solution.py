@@ -1,0 +1,79 @@
+"""The result of a solve: trajectory, status and per-iteration history (pytrees)."""
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import numpy as np
+
+CONVERGED, MAX_ITERATIONS, LINE_SEARCH_FAILED, DIVERGED, INFEASIBLE = range(5)
+STATUS_NAMES = ("converged", "max_iterations", "line_search_failed", "diverged", "infeasible")
+STATUS_MESSAGES = (
+    "converged: the Newton decrement fell below the tolerance",
+    "max_iterations: the iteration limit was reached before convergence",
+    "line_search_failed: no step length gave sufficient decrease; the last good iterate is kept",
+    "diverged: the trajectory became non-finite or left the divergence threshold; the last finite iterate is kept",
+    "infeasible: converged, but a constraint is violated on the grid",
+)
+
+
+def status_name(code) -> str:
+    """Readable name of a status code (an int or a 0-d array)."""
+    return STATUS_NAMES[int(code)]
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class History:
+    """Per-iteration records, arrays of length ``max_iter``; entries past
+    ``Solution.iterations`` are NaN (step, cost, decrement, eps) or False."""
+
+    cost: jax.Array
+    decrement: jax.Array  # −Dh·ζ/2
+    step: jax.Array  # accepted γ (0 when the iteration changed the barrier stage or failed)
+    second_order: jax.Array  # bool: Newton direction used
+    eps: jax.Array  # barrier weight in force
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Solution:
+    """A solved problem.
+
+    t (N+1,) s; x (N+1, n); u (N, m); K (N, m, n) the regulator gains at the
+    solution (the plan's feedback law ``u = u_k + K_k (x_k − x)``);
+    cost: the objective (with the final barrier terms); raw_cost: without them;
+    status: an int code (``status_name``), converged: bool; iterations; history.
+    """
+
+    t: jax.Array
+    x: jax.Array
+    u: jax.Array
+    K: jax.Array
+    cost: jax.Array
+    raw_cost: jax.Array
+    status: jax.Array
+    converged: jax.Array
+    iterations: jax.Array
+    eps: jax.Array
+    delta: jax.Array
+    history: History
+
+    @property
+    def status_name(self):
+        """Readable status (a string, or an array of strings for a batch)."""
+        s = np.asarray(self.status)
+        if s.ndim == 0:
+            return STATUS_NAMES[int(s)]
+        return np.vectorize(lambda c: STATUS_NAMES[int(c)])(s)
+
+    @property
+    def message(self) -> str:
+        s = np.asarray(self.status)
+        if s.ndim:
+            raise ValueError("message: a batched Solution; index one element first")
+        return STATUS_MESSAGES[int(s)]
+
+    def __getitem__(self, i) -> "Solution":
+        """Element ``i`` of a batched solution (from ``vmap``)."""
+        return jax.tree.map(lambda a: a[i], self)

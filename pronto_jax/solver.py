@@ -1,0 +1,309 @@
+"""The PRONTO Newton loop: one compiled solve (``lax.while_loop`` over iterations).
+
+One iteration at a trajectory ξ = (x, u) (see DESIGN.md):
+
+1. linearise ``A_k = F_x``, ``B_k = F_u`` over the grid (vmap);
+2. regulator ``K_k`` and closed-loop costate ``q_k`` (one backward scan, ``regulator``);
+3. second-order weights ``∇²[h l + q_{k+1}ᵀ F]`` over the grid (vmap of ``jax.hessian``);
+4. descent LQ (``descent``), first-order fallback where Newton is not a descent;
+5. Newton decrement ``λ = −Dh·ζ / 2``; converged when ``λ < tol·max(1, |J|)``;
+6. Armijo line search on ``J(P(ξ + γζ))`` (``linesearch``); ξ ← P(ξ + γζ).
+
+Constraints enter the running cost as ``ε Σ_j β_δ(σ_j(c_j))``; ε and δ follow a
+continuation schedule, each stage warm-started from the last.
+"""
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import discretize
+from .barrier import barrier, hockey_stick
+from .descent import descent_direction
+from .linesearch import armijo
+from .options import Options
+from .problem import Problem
+from .projection import project, rollout
+from .regulator import regulator, regulator_and_costate
+from .solution import (CONVERGED, DIVERGED, INFEASIBLE, LINE_SEARCH_FAILED, MAX_ITERATIONS,
+                       History, Solution)
+
+#: Number of times the solve has been traced (compiled) in this process.
+TRACE_COUNT = {"solve": 0}
+
+
+class _Config(NamedTuple):
+    """The static part of a solve (part of the jit cache key)."""
+
+    max_iter: int
+    max_backtracks: int
+    stages: int
+    integrator: object
+    from_curve: bool
+    hockey: tuple
+
+
+class Discretization(NamedTuple):
+    """The discrete problem's pieces built from a Problem (traced inside jit)."""
+
+    t: jax.Array  # (N+1,)
+    h: jax.Array
+    step: callable  # F(x, u, t_k)
+    running: callable  # L(x, u, t_k, eps, delta), barrier included
+    terminal: callable  # m(x)
+    cost: callable  # J(x, u, eps, delta)
+    raw_constraints: Optional[callable]
+
+
+def discretization(problem: Problem, integrator="rk4", hockey=()) -> Discretization:
+    """The step map, barrier-augmented running cost and objective of ``problem``."""
+    p = problem.params
+    t, h = discretize.grid(problem.T, problem.N)
+    tab = discretize.tableau(integrator)
+    f, l, m, c = problem.dynamics, problem.running_cost, problem.terminal_cost, problem.constraints
+    mask = np.asarray(hockey, dtype=bool)
+
+    def step(x, u, tk):
+        return discretize.rk_step(f, x, u, tk, h, p, tab)
+
+    def running(x, u, tk, eps, delta):
+        val = l(x, u, tk, p)
+        if c is not None:
+            z = c(x, u, tk, p)
+            if mask.any():
+                z = jnp.where(mask, hockey_stick(z), z)
+            val = val + eps * jnp.sum(barrier(z, delta))
+        return val
+
+    def terminal(x):
+        return m(x, p)
+
+    def cost(x, u, eps, delta):
+        run = jax.vmap(running, (0, 0, 0, None, None))(x[:-1], u, t[:-1], eps, delta)
+        return h * jnp.sum(run) + terminal(x[-1])
+
+    raw = None if c is None else (lambda x, u, tk: c(x, u, tk, p))
+    return Discretization(t, h, step, running, terminal, cost, raw)
+
+
+def _linearize(d: Discretization, x, u):
+    return jax.vmap(jax.jacfwd(d.step, argnums=(0, 1)))(x[:-1], u, d.t[:-1])
+
+
+def _diverged(x, threshold):
+    return (~jnp.all(jnp.isfinite(x))) | (jnp.max(jnp.abs(x)) > threshold)
+
+
+def _forward_fill(x, threshold):
+    """Replace rows after the first non-finite (or over-threshold) one by the last good row."""
+
+    def step(last, row):
+        good = jnp.all(jnp.isfinite(row)) & (jnp.max(jnp.abs(row)) <= threshold)
+        row = jnp.where(good, row, last)
+        return row, row
+
+    _, out = jax.lax.scan(step, x[0], x)
+    return out
+
+
+def newton_step_data(d: Discretization, x, u, eps, delta, Qr, Rr, Pr1):
+    """Everything one iteration needs at the trajectory ``(x, u)``.
+
+    Returns ``(K, direction, used_second_order)``.
+    """
+    n = x.shape[-1]
+    t, h = d.t, d.h
+    A, B = _linearize(d, x, u)
+    lx, lu = jax.vmap(jax.grad(d.running, argnums=(0, 1)), (0, 0, 0, None, None))(
+        x[:-1], u, t[:-1], eps, delta)
+    hlx, hlu = h * lx, h * lu
+    mx = jax.grad(d.terminal)(x[-1])
+    hQr, hRr = h * Qr, h * Rr
+    K, q_next = regulator_and_costate(A, B, hlx, hlu, mx, hQr, hRr, Pr1)
+
+    def weighted(xu, tk, q):
+        xk, uk = xu[:n], xu[n:]
+        return h * d.running(xk, uk, tk, eps, delta) + q @ d.step(xk, uk, tk)
+
+    W = jax.vmap(jax.hessian(weighted))(jnp.concatenate([x[:-1], u], axis=1), t[:-1], q_next)
+    WN = jax.hessian(d.terminal)(x[-1])
+    direction, second = descent_direction(A, B, W, WN, hlx, hlu, mx, hQr, hRr, Pr1)
+    return K, direction, second
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def _pronto(problem: Problem, alpha, mu, data, cfg: _Config) -> Solution:
+    TRACE_COUNT["solve"] += 1
+    d = discretization(problem, cfg.integrator, cfg.hockey)
+    Qr, Rr, Pr1 = data["Q_r"], data["R_r"], data["P_r1"]
+    eps_s, delta_s = data["eps"], data["delta"]
+    thresh = data["divergence_threshold"]
+    x0, t, h = problem.x0, d.t, d.h
+    S = cfg.stages
+
+    # The initial trajectory: the projection of the guess curve.
+    if cfg.from_curve:
+        A, B = _linearize(d, alpha, mu)
+        K0 = regulator(A, B, h * Qr, h * Rr, Pr1)
+        x, u = project(d.step, x0, alpha, mu, K0, t)
+    else:
+        x, u = rollout(d.step, x0, mu, t), mu
+    J = d.cost(x, u, eps_s[0], delta_s[0])
+    bad0 = _diverged(x, thresh) | ~jnp.isfinite(J)
+
+    nan = jnp.full((cfg.max_iter,), jnp.nan)
+    state = dict(
+        x=x, u=u, J=J, it=jnp.array(0), stage=jnp.array(0),
+        status=jnp.where(bad0, DIVERGED, MAX_ITERATIONS), done=bad0,
+        h_cost=nan, h_dec=nan, h_step=nan, h_second=jnp.zeros((cfg.max_iter,), bool), h_eps=nan,
+    )
+
+    def body(s):
+        eps, delta = eps_s[s["stage"]], delta_s[s["stage"]]
+        x, u, J = s["x"], s["u"], s["J"]
+        K, dirn, second = newton_step_data(d, x, u, eps, delta, Qr, Rr, Pr1)
+        decrement = -0.5 * dirn.slope
+        finite = jnp.isfinite(dirn.slope) & jnp.all(jnp.isfinite(dirn.z)) & jnp.all(jnp.isfinite(dirn.v))
+        is_last = s["stage"] == S - 1
+        tol = jnp.where(is_last, data["tol"], data["stage_tol"]) * jnp.maximum(1.0, jnp.abs(J))
+        small = finite & (decrement < tol)
+        need_step = finite & ~small
+
+        def do_step():
+            def trial(gamma):
+                xt, ut = project(d.step, x0, x + gamma * dirn.z, u + gamma * dirn.v, K, t)
+                Jt = d.cost(xt, ut, eps, delta)
+                return xt, ut, Jt, ~_diverged(xt, thresh) & jnp.all(jnp.isfinite(ut))
+
+            return armijo(trial, J, dirn.slope, c=data["armijo_c"], beta=data["armijo_beta"],
+                          max_backtracks=cfg.max_backtracks, x_init=x, u_init=u)
+
+        def no_step():
+            from .linesearch import LineSearchResult
+            return LineSearchResult(x, u, J, jnp.array(0.0, J.dtype), jnp.array(False))
+
+        ls = jax.lax.cond(need_step, do_step, no_step)
+        advance = small & ~is_last
+        next_stage = jnp.where(advance, s["stage"] + 1, s["stage"])
+        J_next = jnp.where(advance, d.cost(x, u, eps_s[next_stage], delta_s[next_stage]), ls.cost)
+
+        status = s["status"]
+        done = s["done"]
+        status = jnp.where(~finite, DIVERGED, status)
+        status = jnp.where(small & is_last, CONVERGED, status)
+        status = jnp.where(need_step & ~ls.accepted, LINE_SEARCH_FAILED, status)
+        done = (~finite) | (small & is_last) | (need_step & ~ls.accepted)
+        it = s["it"] + 1
+        done = done | (it >= cfg.max_iter)
+
+        i = s["it"]
+        return dict(
+            x=ls.x, u=ls.u, J=J_next, it=it, stage=next_stage, status=status, done=done,
+            h_cost=s["h_cost"].at[i].set(J), h_dec=s["h_dec"].at[i].set(decrement),
+            h_step=s["h_step"].at[i].set(ls.step), h_second=s["h_second"].at[i].set(second),
+            h_eps=s["h_eps"].at[i].set(eps),
+        )
+
+    s = jax.lax.while_loop(lambda s: ~s["done"], body, state)
+
+    x, u = s["x"], s["u"]
+    status = s["status"]
+    never_finite = bad0
+    x = jnp.where(never_finite, _forward_fill(x, thresh), x)
+    u = jnp.where(jnp.isfinite(u), u, 0.0)
+    eps_f, delta_f = eps_s[s["stage"]], delta_s[s["stage"]]
+    A, B = _linearize(d, x, u)
+    K = regulator(A, B, h * Qr, h * Rr, Pr1)
+    K = jnp.where(jnp.isfinite(K), K, 0.0)
+    if d.raw_constraints is not None:
+        cmin = jnp.min(jax.vmap(d.raw_constraints)(x[:-1], u, t[:-1]))
+        status = jnp.where((status == CONVERGED) & (cmin < 0), INFEASIBLE, status)
+    raw = h * jnp.sum(jax.vmap(problem.running_cost, (0, 0, 0, None))(x[:-1], u, t[:-1], problem.params)) \
+        + d.terminal(x[-1])
+    cost = jnp.where(never_finite, jnp.inf, s["J"])
+    raw = jnp.where(never_finite, jnp.inf, raw)
+    history = History(s["h_cost"], s["h_dec"], s["h_step"], s["h_second"], s["h_eps"])
+    return Solution(t=t, x=x, u=u, K=K, cost=cost, raw_cost=raw, status=status,
+                    converged=status == CONVERGED, iterations=s["it"], eps=eps_f, delta=delta_f,
+                    history=history)
+
+
+def _check_array(name, a, shape):
+    try:
+        a = jnp.asarray(a, dtype=jnp.float64)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name}: expected an array of floats of shape {shape}, got {a!r}") from err
+    if a.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {a.shape}")
+    if not isinstance(a, jax.core.Tracer) and not bool(jnp.all(jnp.isfinite(a))):
+        raise ValueError(f"{name}: expected finite values")
+    return a
+
+
+def _parse_guess(problem: Problem, guess):
+    """``(alpha, mu, from_curve, m)`` from the guess (see :func:`solve`)."""
+    N, n = problem.N, problem.n_states
+    if guess is None:
+        if problem.n_inputs is None:
+            raise ValueError("guess: no guess given and the problem has no n_inputs; pass one of them")
+        m = problem.n_inputs
+        return jnp.zeros((N + 1, n)), jnp.zeros((N, m)), False, m
+    if isinstance(guess, Solution):
+        guess = (guess.x, guess.u)
+    if isinstance(guess, (tuple, list)):
+        if len(guess) != 2:
+            raise ValueError("guess: expected inputs u (N, m), a pair (x (N+1, n), u (N, m)) or a Solution")
+        xg, ug = guess
+        ug = jnp.asarray(ug, dtype=jnp.float64)
+        m = ug.shape[-1] if ug.ndim == 2 else -1
+        ug = _check_array("guess inputs", ug, (N, m))
+        xg = _check_array("guess states", xg, (N + 1, n))
+        return xg, ug, True, m
+    ug = jnp.asarray(guess, dtype=jnp.float64)
+    m = ug.shape[-1] if ug.ndim == 2 else -1
+    ug = _check_array("guess", ug, (N, m if m > 0 else (problem.n_inputs or 1)))
+    return jnp.zeros((N + 1, n)), ug, False, m
+
+
+def solve(problem: Problem, guess=None, *, options: Optional[Options] = None) -> Solution:
+    """Solve ``problem`` with PRONTO; one compiled ``lax.while_loop``.
+
+    Args:
+        problem: a :class:`Problem`.
+        guess: ``None`` (zero inputs, or the problem's ``n_inputs``), inputs
+            ``u (N, m)`` (their open-loop rollout is the first iterate), a pair
+            ``(x (N+1, n), u (N, m))`` (a curve, projected onto the trajectories
+            with the regulator), or a previous :class:`Solution` (a warm start).
+        options: :class:`Options`.
+
+    Returns a :class:`Solution`; failures are reported in its ``status``, never
+    raised, and the last good iterate is kept.  ``solve`` can be ``jax.vmap``-ped
+    over the data of the problem (``x0``, ``T``, ``params``) and the guess.
+    """
+    if not isinstance(problem, Problem):
+        raise ValueError(f"problem: expected a pronto_jax.Problem, got {type(problem).__name__}")
+    options = Options() if options is None else options
+    if not isinstance(options, Options):
+        raise ValueError(f"options: expected a pronto_jax.Options, got {type(options).__name__}")
+    alpha, mu, from_curve, m = _parse_guess(problem, guess)
+    if problem.n_inputs is not None and m != problem.n_inputs:
+        raise ValueError(f"guess: inputs have {m} columns but the problem has n_inputs={problem.n_inputs}")
+    k = problem.check_shapes(m)
+    n = problem.n_states
+    eps, delta = options.schedules(k > 0)
+    data = dict(
+        Q_r=jnp.asarray(options.weight("Q_r", n)), R_r=jnp.asarray(options.weight("R_r", m)),
+        P_r1=jnp.asarray(options.weight("P_r1", n)),
+        eps=jnp.asarray(eps), delta=jnp.asarray(delta),
+        tol=jnp.asarray(float(options.tol)), stage_tol=jnp.asarray(float(options.stage_tol)),
+        armijo_c=jnp.asarray(float(options.armijo_c)), armijo_beta=jnp.asarray(float(options.armijo_beta)),
+        divergence_threshold=jnp.asarray(float(options.divergence_threshold)),
+    )
+    hockey = tuple(bool(b) for b in problem.hockey_mask(k)) if k else ()
+    cfg = _Config(int(options.max_iter), int(options.max_backtracks), len(eps),
+                  options.integrator, bool(from_curve), hockey)
+    return _pronto(problem, alpha, mu, data, cfg)

@@ -1,0 +1,228 @@
+"""The PRONTO core against independent computations."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pronto_jax as pj
+from pronto_jax import solver as core
+from problems import pendulum
+
+# -- linear-quadratic: one Newton step, equal to the KKT solution ------------------------
+A_C = np.array([[0.0, 1.0], [-1.0, -0.2]])
+B_C = np.array([[0.0], [1.0]])
+Q_LQ, R_LQ, P_LQ = np.diag([1.0, 0.5]), np.array([[0.1]]), np.diag([10.0, 10.0])
+
+
+def lq_f(x, u, t, p):
+    return jnp.asarray(A_C) @ x + jnp.asarray(B_C) @ u
+
+
+def lq_l(x, u, t, p):
+    return x @ jnp.asarray(Q_LQ) @ x + u @ jnp.asarray(R_LQ) @ u
+
+
+def lq_m(x, p):
+    return x @ jnp.asarray(P_LQ) @ x
+
+
+def rk4_linear(A, B, h):
+    """One RK4 step of x' = Ax + Bu with u held: closed form Ad, Bd (truncated exponential)."""
+    I = np.eye(A.shape[0])
+    Ad = I + h * A + h**2 * A @ A / 2 + h**3 * A @ A @ A / 6 + h**4 * A @ A @ A @ A / 24
+    Bd = (h * I + h**2 * A / 2 + h**3 * A @ A / 6 + h**4 * A @ A @ A / 24) @ B
+    return Ad, Bd
+
+
+def lq_kkt(x0, T, N):
+    """Condensed QP of the discrete LQ problem solved directly with numpy."""
+    h = T / N
+    Ad, Bd = rk4_linear(A_C, B_C, h)
+    n, m = B_C.shape
+    Phi = np.zeros(((N + 1) * n, n))
+    Gam = np.zeros(((N + 1) * n, N * m))
+    Phi[:n] = np.eye(n)
+    for k in range(N):
+        Phi[(k + 1) * n:(k + 2) * n] = Ad @ Phi[k * n:(k + 1) * n]
+        Gam[(k + 1) * n:(k + 2) * n] = Ad @ Gam[k * n:(k + 1) * n]
+        Gam[(k + 1) * n:(k + 2) * n, k * m:(k + 1) * m] = Bd
+    W = np.zeros(((N + 1) * n, (N + 1) * n))
+    for k in range(N):
+        W[k * n:(k + 1) * n, k * n:(k + 1) * n] = h * Q_LQ
+    W[N * n:, N * n:] = P_LQ
+    Ru = np.kron(np.eye(N), h * R_LQ)
+    H = Gam.T @ W @ Gam + Ru
+    g = Gam.T @ W @ Phi @ x0
+    u = -np.linalg.solve(H, g)
+    x = Phi @ x0 + Gam @ u
+    return u.reshape(N, m), x.reshape(N + 1, n), x @ W @ x + u @ Ru @ u
+
+
+def test_linear_quadratic_one_newton_step_matches_kkt():
+    x0, T, N = np.array([1.0, -0.5]), 3.0, 30
+    sol = pj.solve(pj.Problem(lq_f, lq_l, lq_m, x0, T, N, n_inputs=1))
+    u_ref, x_ref, J_ref = lq_kkt(x0, T, N)
+    assert sol.status_name == "converged"
+    assert bool(sol.history.second_order[0]) and float(sol.history.step[0]) == 1.0
+    # after the one Newton step the decrement is zero to round-off
+    assert float(sol.history.decrement[1]) < 1e-20 * float(sol.history.decrement[0]) + 1e-24
+    assert int(sol.iterations) == 2  # one step, one check
+    np.testing.assert_allclose(np.asarray(sol.u), u_ref, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(sol.x), x_ref, rtol=1e-10, atol=1e-12)
+    assert abs(float(sol.cost) - J_ref) <= 1e-11 * abs(J_ref)
+
+
+# -- nonlinear: quadratic convergence --------------------------------------------------
+@pytest.fixture(scope="module")
+def pendulum_solution():
+    return pj.solve(pendulum(), jnp.full((200, 1), 0.1))
+
+
+def test_pendulum_quadratic_convergence(pendulum_solution):
+    sol = pendulum_solution
+    assert sol.status_name == "converged"
+    it = int(sol.iterations)
+    dec = np.asarray(sol.history.decrement[:it])
+    second = np.asarray(sol.history.second_order[:it])
+    step = np.asarray(sol.history.step[:it])
+    # the last iterations are full Newton steps ...
+    assert second[-3:].all() and (step[-3:-1] == 1.0).all()
+    # ... with quadratic contraction: d_{k+1} <= C d_k^2, and superlinear overall
+    d = dec[-3:]
+    assert d[2] < 1e-9 * max(1.0, float(sol.cost))
+    assert d[1] <= 50.0 * d[0] ** 2 and d[2] <= 50.0 * d[1] ** 2
+    assert d[2] / d[1] < d[1] / d[0] < 0.5  # the contraction ratio itself falls
+
+
+def test_line_search_slope_is_directional_derivative_of_projected_cost():
+    prob = pendulum(N=100, constrained=True)
+    opts = pj.Options()
+    d = core.discretization(prob, "rk4", (False,))
+    u = jnp.full((100, 1), 0.3) + 0.2 * jnp.sin(jnp.linspace(0, 6, 100))[:, None]
+    x = core.rollout(d.step, prob.x0, u, d.t) if hasattr(core, "rollout") else None
+    eps, delta = 0.1, 0.05
+    I2, I1 = jnp.eye(2), jnp.eye(1)
+    K, dirn, second = core.newton_step_data(d, x, u, eps, delta, I2, I1, I2)
+
+    def phi(g):
+        xt, ut = core.project(d.step, prob.x0, x + g * dirn.z, u + g * dirn.v, K, d.t)
+        return d.cost(xt, ut, eps, delta)
+
+    g = 1e-5
+    fd = (phi(g) - phi(-g)) / (2 * g)
+    assert float(dirn.slope) < 0
+    assert abs(float(fd) - float(dirn.slope)) <= 1e-6 * abs(float(dirn.slope))
+    # also for the first-order direction
+    from pronto_jax.descent import lq_direction
+    N, n, m = 100, 2, 1
+    A, B = core._linearize(d, x, u)
+    lx, lu = jax.vmap(jax.grad(d.running, argnums=(0, 1)), (0, 0, 0, None, None))(x[:-1], u, d.t[:-1], eps, delta)
+    h = d.h
+    fo = lq_direction(A, B, jnp.broadcast_to(h * I2, (N, n, n)), jnp.zeros((N, n, m)),
+                      jnp.broadcast_to(h * I1, (N, m, m)), h * lx, h * lu,
+                      jax.grad(d.terminal)(x[-1]), I2)
+
+    def phi1(g):
+        xt, ut = core.project(d.step, prob.x0, x + g * fo.z, u + g * fo.v, K, d.t)
+        return d.cost(xt, ut, eps, delta)
+
+    fd1 = (phi1(g) - phi1(-g)) / (2 * g)
+    assert float(fo.slope) < 0
+    assert abs(float(fd1) - float(fo.slope)) <= 1e-6 * abs(float(fo.slope))
+
+
+# -- batching ----------------------------------------------------------------------------
+def test_vmap_over_T_equals_separate_solves():
+    base = pendulum(N=100)
+    Ts = jnp.array([6.0, 7.0, 8.0])
+    guess = jnp.full((100, 1), 0.1)
+    batch = jax.vmap(lambda T: pj.solve(base.replace(T=T), guess))(Ts)
+    for i, T in enumerate(Ts):
+        one = pj.solve(base.replace(T=float(T)), guess)
+        assert int(batch.status[i]) == int(one.status)
+        np.testing.assert_allclose(np.asarray(batch.u[i]), np.asarray(one.u), rtol=1e-9, atol=1e-10)
+        assert abs(float(batch.cost[i]) - float(one.cost)) <= 1e-10 * abs(float(one.cost))
+
+
+# -- grid refinement at the integrator's order ---------------------------------------------
+def _exact_cost(prob, sol):
+    """The discrete objective of the solution's inputs under the exact flow (scipy DOP853,
+    rtol 1e-12) of the same pendulum, written here in numpy."""
+    from scipy.integrate import solve_ivp
+
+    p = prob.params
+    c, r, q, w = (float(p[k]) for k in ("damping", "r", "q", "w"))
+    t, u = np.asarray(sol.t), np.asarray(sol.u)[:, 0]
+    x = np.asarray(prob.x0, dtype=float)
+    h = t[1] - t[0]
+    J = 0.0
+    for k in range(prob.N):
+        J += h * (r * u[k] ** 2 + q * (x[0] - np.pi) ** 2)
+        rhs = lambda tt, y, uk=u[k]: [y[1], -np.sin(y[0]) - c * y[1] + uk]
+        x = solve_ivp(rhs, (t[k], t[k + 1]), x, method="DOP853", rtol=1e-12, atol=1e-13).y[:, -1]
+    return J + w * ((x[0] - np.pi) ** 2 + x[1] ** 2)
+
+
+@pytest.mark.parametrize("integrator,order", [("euler", 1), ("heun", 2), ("rk4", 4)])
+def test_grid_refinement_converges_at_integrator_order(integrator, order):
+    """|J_N − J_exact(u_N)| — the optimum against the exact flow of the same inputs —
+    falls as h^order (the ZOH parameterisation is common to both)."""
+    errs = []
+    for N in (100, 200):
+        prob = pendulum(T=4.0, N=N, w=5.0)
+        sol = pj.solve(prob, jnp.full((N, 1), 0.5), options=pj.Options(integrator=integrator, tol=1e-12))
+        assert sol.status_name == "converged"
+        errs.append(abs(float(sol.cost) - _exact_cost(prob, sol)))
+    measured = np.log2(errs[0] / errs[1])
+    # At least the integrator's order.  Euler shows order ~2 here: at a ZOH optimum its
+    # O(h) cost error cancels to leading order (the cost is stationary in the inputs);
+    # Heun and RK4 show their own order.
+    assert measured > order - 0.3, (errs, measured)
+    if order > 1:
+        assert measured < order + 0.5, (errs, measured)
+
+
+# -- bad input ---------------------------------------------------------------------------
+@pytest.mark.parametrize("kwargs,match", [
+    (dict(x0=[0.0, 0.0, 0.0]), "dynamics"),
+    (dict(x0=[np.nan, 0.0]), "x0"),
+    (dict(x0=[np.inf, 0.0]), "x0"),
+    (dict(T=0.0), "T"),
+    (dict(T=-1.0), "T"),
+    (dict(N=1), "N"),
+    (dict(N=2.5), "N"),
+    (dict(constraints=lambda x, u, t, p: jnp.ones((2, 2))), "constraints"),
+])
+def test_bad_input_raises_value_error_naming_argument(kwargs, match):
+    from problems import PENDULUM_PARAMS, pendulum_f, pendulum_l, pendulum_m
+    args = dict(dynamics=pendulum_f, running_cost=pendulum_l, terminal_cost=pendulum_m,
+                x0=[0.0, 0.0], T=1.0, N=10, params=PENDULUM_PARAMS, n_inputs=1)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        pj.Problem(**args)
+
+
+def test_bad_guess_and_options():
+    prob = pendulum(N=10)
+    with pytest.raises(ValueError, match="guess"):
+        pj.solve(prob, jnp.zeros((9, 1)))
+    with pytest.raises(ValueError, match="guess"):
+        pj.solve(prob, jnp.full((10, 1), jnp.nan))
+    with pytest.raises(ValueError, match="tol"):
+        pj.Options(tol=-1.0)
+    with pytest.raises(ValueError, match="integrator"):
+        pj.Options(integrator="rk45")
+    with pytest.raises(ValueError, match="Q_r"):
+        pj.solve(prob, options=pj.Options(Q_r=[1.0, 2.0, 3.0]))
+
+
+def unstable_f(x, u, t, p):
+    return 60.0 * x + u
+
+
+def test_diverging_problem_reports_diverged_with_finite_trajectory():
+    prob = pj.Problem(unstable_f, lambda x, u, t, p: u @ u, lambda x, p: x @ x, [1.0], 10.0, 3, n_inputs=1)
+    sol = pj.solve(prob)
+    assert sol.status_name == "diverged"
+    assert np.all(np.isfinite(np.asarray(sol.x))) and np.all(np.isfinite(np.asarray(sol.u)))
+    assert not bool(sol.converged)
