@@ -72,22 +72,45 @@ def lq_direction(A, B, Q, S, R, hlx, hlu, mx, PN) -> Direction:
     return Direction(z, v, slope, ok)
 
 
-def descent_direction(A, B, W, WN, hlx, hlu, mx, hQr, hRr, Pr1):
-    """Newton direction where it is a descent direction, otherwise first order.
+NEWTON, GAUSS_NEWTON, FIRST_ORDER = 0, 1, 2
+DIRECTION_NAMES = ("newton", "gauss_newton", "first_order")
 
-    ``W (N, n+m, n+m)`` are the second-order weights, ``WN (n, n)`` the terminal
-    one.  Returns ``(Direction, used_second_order)``.
+
+def descent_direction(A, B, W, WN, hlx, hlu, mx, hQr, hRr, Pr1, Wl=None):
+    """The best available descent direction, in three tiers.
+
+    1. Newton: the second-order weights ``W (N, n+m, n+m)``, ``WN (n, n)``.
+    2. Where some ``Quu`` is not positive definite: Gauss-Newton weights, the
+       Hessian ``Wl`` of ``h l`` alone (no costate term, barrier curvature kept)
+       plus the regulator weights ``h Q_r, h R_r`` (a Levenberg-Marquardt shift);
+       it keeps the scaling of the cost, where the plain first-order metric can
+       crawl with tiny steps.
+    3. First order: ``diag(h Q_r, h R_r)``, ``P_r1``; always a descent direction.
+
+    Returns ``(Direction, kind)`` with ``kind`` one of NEWTON, GAUSS_NEWTON, FIRST_ORDER.
     """
     n = A.shape[-1]
-    newton = lq_direction(A, B, W[:, :n, :n], W[:, :n, n:], W[:, n:, n:], hlx, hlu, mx, WN)
-    use_newton = newton.ok & (newton.slope < 0) & jnp.isfinite(newton.slope)
+    N, m = B.shape[0], B.shape[-1]
+
+    def usable(d):
+        return d.ok & (d.slope < 0) & jnp.isfinite(d.slope)
+
+    def split(Wt):
+        return Wt[:, :n, :n], Wt[:, :n, n:], Wt[:, n:, n:]
+
+    newton = lq_direction(A, B, *split(W), hlx, hlu, mx, WN)
 
     def first_order():
-        N, m = B.shape[0], B.shape[-1]
         Q = jnp.broadcast_to(hQr, (N, n, n))
         R = jnp.broadcast_to(hRr, (N, m, m))
         S = jnp.zeros((N, n, m), A.dtype)
-        return lq_direction(A, B, Q, S, R, hlx, hlu, mx, Pr1)
+        return lq_direction(A, B, Q, S, R, hlx, hlu, mx, Pr1), jnp.array(FIRST_ORDER)
 
-    direction = jax.lax.cond(use_newton, lambda: newton, first_order)
-    return direction, use_newton
+    def gauss_newton():
+        if Wl is None:
+            return first_order()
+        Q, S, R = split(Wl)
+        gn = lq_direction(A, B, Q + hQr, S, R + hRr, hlx, hlu, mx, WN + Pr1)
+        return jax.lax.cond(usable(gn), lambda: (gn, jnp.array(GAUSS_NEWTON)), first_order)
+
+    return jax.lax.cond(usable(newton), lambda: (newton, jnp.array(NEWTON)), gauss_newton)

@@ -23,7 +23,7 @@ import numpy as np
 
 from . import discretize
 from .barrier import barrier, hockey_stick
-from .descent import descent_direction
+from .descent import NEWTON, descent_direction
 from .linesearch import armijo
 from .options import Options
 from .problem import Problem
@@ -129,10 +129,15 @@ def newton_step_data(d: Discretization, x, u, eps, delta, Qr, Rr, Pr1):
         xk, uk = xu[:n], xu[n:]
         return h * d.running(xk, uk, tk, eps, delta) + q @ d.step(xk, uk, tk)
 
-    W = jax.vmap(jax.hessian(weighted))(jnp.concatenate([x[:-1], u], axis=1), t[:-1], q_next)
+    def running_h(xu, tk):
+        return h * d.running(xu[:n], xu[n:], tk, eps, delta)
+
+    xu = jnp.concatenate([x[:-1], u], axis=1)
+    W = jax.vmap(jax.hessian(weighted))(xu, t[:-1], q_next)
+    Wl = jax.vmap(jax.hessian(running_h))(xu, t[:-1])
     WN = jax.hessian(d.terminal)(x[-1])
-    direction, second = descent_direction(A, B, W, WN, hlx, hlu, mx, hQr, hRr, Pr1)
-    return K, direction, second
+    direction, kind = descent_direction(A, B, W, WN, hlx, hlu, mx, hQr, hRr, Pr1, Wl)
+    return K, direction, kind
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
@@ -160,12 +165,13 @@ def _pronto(problem: Problem, alpha, mu, data, cfg: _Config) -> Solution:
         x=x, u=u, J=J, it=jnp.array(0), stage=jnp.array(0),
         status=jnp.where(bad0, DIVERGED, MAX_ITERATIONS), done=bad0,
         h_cost=nan, h_dec=nan, h_step=nan, h_second=jnp.zeros((cfg.max_iter,), bool), h_eps=nan,
+        h_dir=jnp.full((cfg.max_iter,), -1),
     )
 
     def body(s):
         eps, delta = eps_s[s["stage"]], delta_s[s["stage"]]
         x, u, J = s["x"], s["u"], s["J"]
-        K, dirn, second = newton_step_data(d, x, u, eps, delta, Qr, Rr, Pr1)
+        K, dirn, kind = newton_step_data(d, x, u, eps, delta, Qr, Rr, Pr1)
         decrement = -0.5 * dirn.slope
         finite = jnp.isfinite(dirn.slope) & jnp.all(jnp.isfinite(dirn.z)) & jnp.all(jnp.isfinite(dirn.v))
         is_last = s["stage"] == S - 1
@@ -204,7 +210,8 @@ def _pronto(problem: Problem, alpha, mu, data, cfg: _Config) -> Solution:
         return dict(
             x=ls.x, u=ls.u, J=J_next, it=it, stage=next_stage, status=status, done=done,
             h_cost=s["h_cost"].at[i].set(J), h_dec=s["h_dec"].at[i].set(decrement),
-            h_step=s["h_step"].at[i].set(ls.step), h_second=s["h_second"].at[i].set(second),
+            h_step=s["h_step"].at[i].set(ls.step), h_second=s["h_second"].at[i].set(kind == NEWTON),
+            h_dir=s["h_dir"].at[i].set(kind),
             h_eps=s["h_eps"].at[i].set(eps),
         )
 
@@ -226,7 +233,7 @@ def _pronto(problem: Problem, alpha, mu, data, cfg: _Config) -> Solution:
         + d.terminal(x[-1])
     cost = jnp.where(never_finite, jnp.inf, s["J"])
     raw = jnp.where(never_finite, jnp.inf, raw)
-    history = History(s["h_cost"], s["h_dec"], s["h_step"], s["h_second"], s["h_eps"])
+    history = History(s["h_cost"], s["h_dec"], s["h_step"], s["h_second"], s["h_dir"], s["h_eps"])
     return Solution(t=t, x=x, u=u, K=K, cost=cost, raw_cost=raw, status=status,
                     converged=status == CONVERGED, iterations=s["it"], eps=eps_f, delta=delta_f,
                     history=history)
