@@ -1,0 +1,275 @@
+"""From a :class:`Mission` to a PRONTO :class:`pronto_jax.Problem` (stacked vehicles).
+
+State ``X = (x_1, …, x_V)`` with each ``x_i = (x, y, ψ, u_r, v_r, r)``, inputs
+``U = (n_ps,1, n_sb,1, …)``.  The per-vehicle Medusa dynamics are evaluated with
+``vmap`` over the vehicles (one parameter set each: heterogeneous fleets).
+
+    l = w_E Σ_i P_i(u_i) / 1000  +  w_F Σ_{i≠leader} ‖p_i − p_w,i‖²     (kW; formation eqs. 32-35)
+    m = Σ_i w_p ‖p_i(T) − p_goal,i‖² + w_ψ · 2 (1 − cos(ψ_i(T) − ψ_goal,i))
+    c = [propeller speeds (2V), obstacles (V·O, hockey stick), pairs (V(V−1)/2, hockey stick)]
+
+obstacle:  ‖p_i − c_o‖² / D_obs² − 1 ≥ 0   (thesis eq. 29), D_obs = radius + safety
+pairs:     ‖p_i − p_j‖² / D_v² − 1 ≥ 0     (thesis eq. 31)
+
+The functions depend only on the mission's *structure* (number of vehicles and
+obstacles, collision constraints, the formation leader, the current function):
+they are cached, so every mission of one structure shares one compiled solve;
+all numbers (goals, obstacle positions, weights, vehicle parameters, current
+strength, x0, T) are data.
+"""
+from __future__ import annotations
+
+import functools
+import math
+from typing import NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import Options, Problem
+from ..vehicles import medusa
+from .spec import Mission
+
+NX, NU = medusa.N_STATES, medusa.N_INPUTS
+
+
+class Structure(NamedTuple):
+    """The static shape of a mission problem (the jit cache key)."""
+
+    n_vehicles: int
+    n_obstacles: int
+    collisions: bool
+    leader: Optional[int]  # formation leader, None without a formation
+    current_fn: object
+
+
+def pairs(V: int):
+    """Index pairs (i, j), i < j."""
+    return [(i, j) for i in range(V) for j in range(i + 1, V)]
+
+
+def _split(X, U, V):
+    return X.reshape(V, NX), U.reshape(V, NU)
+
+
+def formation_targets(x, offsets, leader):
+    """Desired positions ``(V, 2)`` of every vehicle from the leader's pose (thesis eq. 37).
+
+    ``x (V, 6)``, ``offsets (V, 2)`` body-frame places (x_b, y_b); a rotation of the
+    offset by ψ_l equals ``d (cos(ψ_l + atan2(y_b, x_b)), sin(…))``.
+    """
+    xl, yl, psil = x[leader, medusa.IX], x[leader, medusa.IY], x[leader, medusa.IPSI]
+    c, s = jnp.cos(psil), jnp.sin(psil)
+    return jnp.stack([xl + c * offsets[:, 0] - s * offsets[:, 1],
+                      yl + s * offsets[:, 0] + c * offsets[:, 1]], axis=1)
+
+
+@functools.lru_cache(maxsize=None)
+def functions(structure: Structure):
+    """``(f, l, m, c, hockey_mask)`` for a mission structure (cached: shared compiles)."""
+    V, O, collide, leader, current_fn = structure
+    dyn = medusa.make_dynamics(current_fn)
+    P = pairs(V) if collide else []
+    pi, pj = np.array([p[0] for p in P], dtype=int), np.array([p[1] for p in P], dtype=int)
+    followers = np.array([i for i in range(V) if i != leader], dtype=int)
+
+    def f(X, U, t, p):
+        x, u = _split(X, U, V)
+        single = lambda xi, ui, vp: dyn(xi, ui, t, {"vehicle": vp, "current": p["current"]})
+        return jax.vmap(single)(x, u, p["vehicles"]).reshape(-1)
+
+    def l(X, U, t, p):
+        x, u = _split(X, U, V)
+        power_kw = jnp.sum(jax.vmap(medusa.power)(u, p["vehicles"])) / 1000.0
+        val = p["energy_weight"] * power_kw
+        if leader is not None:
+            target = formation_targets(x, p["offsets"], leader)
+            err = x[followers][:, :2] - target[followers]
+            val = val + p["formation_weight"] * jnp.sum(err * err)
+        return val
+
+    def m(X, p):
+        x = X.reshape(V, NX)
+        dp = x[:, :2] - p["goal"][:, :2]
+        dpsi = x[:, medusa.IPSI] - p["goal"][:, 2]
+        return jnp.sum(p["w_pos"] * jnp.sum(dp * dp, axis=1) + p["w_head"] * 2.0 * (1.0 - jnp.cos(dpsi)))
+
+    def c(X, U, t, p):
+        x, u = _split(X, U, V)
+        parts = [jax.vmap(medusa.propeller_constraint)(u, p["vehicles"]).reshape(-1)]
+        if O:
+            ob = p["obstacles"]  # (O, 3): cx, cy, D_obs
+            d = x[:, None, :2] - ob[None, :, :2]
+            parts.append((jnp.sum(d * d, axis=-1) / ob[None, :, 2] ** 2 - 1.0).reshape(-1))
+        if P:
+            d = x[pi, :2] - x[pj, :2]
+            parts.append(jnp.sum(d * d, axis=-1) / p["D_v"] ** 2 - 1.0)
+        return jnp.concatenate(parts)
+
+    hockey = (False,) * (2 * V) + (True,) * (V * O + len(P))
+    return f, l, m, c, hockey
+
+
+def structure_of(mission: Mission) -> Structure:
+    leader = mission.formation.leader if mission.formation is not None else None
+    collide = mission.vehicle_distance is not None and mission.n_vehicles > 1
+    return Structure(mission.n_vehicles, len(mission.obstacles), collide, leader, mission.current.fn)
+
+
+def stack_params(params_list):
+    """Stack per-vehicle parameter pytrees along a leading vehicle axis."""
+    return jax.tree.map(lambda *a: jnp.stack([jnp.asarray(v, dtype=jnp.float64) for v in a]), *params_list)
+
+
+def mission_params(mission: Mission, *, objective: Optional[str] = None, goals=None) -> dict:
+    """The data of the mission problem (a pytree of float64 arrays)."""
+    tun = mission.tuning
+    objective = objective or mission.objective
+    goal = np.array([v.goal for v in mission.vehicles], dtype=float) if goals is None else goals
+    p = {
+        "vehicles": stack_params([v.params for v in mission.vehicles]),
+        "current": mission.current.params,
+        "goal": jnp.asarray(goal, dtype=jnp.float64),
+        "w_pos": jnp.asarray(tun.terminal_position, dtype=jnp.float64),
+        "w_head": jnp.asarray(tun.terminal_heading, dtype=jnp.float64),
+        "energy_weight": jnp.asarray(tun.energy_weight if objective == "energy" else tun.time_energy_weight,
+                                     dtype=jnp.float64),
+    }
+    if mission.obstacles:
+        p["obstacles"] = jnp.array([[*o.center, o.clearance_radius] for o in mission.obstacles],
+                                   dtype=jnp.float64)
+    if mission.vehicle_distance is not None and mission.n_vehicles > 1:
+        p["D_v"] = jnp.asarray(mission.vehicle_distance, dtype=jnp.float64)
+    if mission.formation is not None:
+        p["offsets"] = jnp.asarray(mission.formation.offsets, dtype=jnp.float64)
+        p["formation_weight"] = jnp.asarray(mission.formation.weight, dtype=jnp.float64)
+    return p
+
+
+def initial_state(mission: Mission) -> np.ndarray:
+    """Stacked x0: every vehicle at its start pose, at rest."""
+    x0 = np.zeros((mission.n_vehicles, NX))
+    for i, v in enumerate(mission.vehicles):
+        x0[i, :3] = v.start
+    return x0.reshape(-1)
+
+
+def build_problem(mission: Mission, T=None, *, x0=None, objective=None, goals=None) -> Problem:
+    """The PRONTO problem of ``mission`` at final time ``T`` (default ``mission.T``)."""
+    st = structure_of(mission)
+    f, l, m, c, hockey = functions(st)
+    T = mission.T if T is None else T
+    if T is None:
+        raise ValueError("T: the final time is needed to build a mission problem")
+    x0 = initial_state(mission) if x0 is None else x0
+    return Problem(f, l, m, x0, T, mission.N, mission_params(mission, objective=objective, goals=goals),
+                   constraints=c, n_inputs=NU * mission.n_vehicles, hockey_stick=hockey)
+
+
+def options(mission: Mission) -> Options:
+    tun = mission.tuning
+    V = mission.n_vehicles
+    return Options(Q_r=np.tile(np.asarray(tun.Q_r, dtype=float), V), R_r=tun.R_r,
+                   P_r1=np.tile(np.asarray(tun.Q_r, dtype=float), V),
+                   eps_start=tun.eps_start, eps_end=tun.eps_end, delta_start=tun.delta_start,
+                   delta_end=tun.delta_end, barrier_stages=tun.barrier_stages, max_iter=tun.max_iter)
+
+
+# -- initial guesses ---------------------------------------------------------------------------
+def _wrap(a):
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def lateral_offsets(mission: Mission, starts=None, goals=None):
+    """Per-vehicle lateral bump ``(amplitude m, centre s0, width)`` of the guess path.
+
+    Positive amplitude is to the vehicle's own starboard side.  A vehicle whose
+    straight path would meet another's head-on (closer than 1.5 D_v) is offset
+    to starboard; one whose path crosses an obstacle's safety circle goes round
+    the side away from the obstacle's centre.
+    """
+    V = mission.n_vehicles
+    starts = np.array([v.start for v in mission.vehicles]) if starts is None else np.asarray(starts)
+    goals = np.array([v.goal for v in mission.vehicles]) if goals is None else np.asarray(goals)
+    bumps = [[] for _ in range(V)]
+    s = np.linspace(0.0, 1.0, 201)
+    paths = starts[:, None, :2] + s[None, :, None] * (goals[:, None, :2] - starts[:, None, :2])
+    if mission.vehicle_distance is not None:
+        Dv = mission.vehicle_distance
+        for i, j in pairs(V):
+            gap = np.linalg.norm(paths[i] - paths[j], axis=1)
+            if gap.min() < 1.5 * Dv:
+                k = int(np.argmin(gap))
+                bumps[i].append((1.5 * Dv, s[k], 0.35))
+                bumps[j].append((1.5 * Dv, s[k], 0.35))
+    for i in range(V):
+        d = goals[i, :2] - starts[i, :2]
+        L = float(np.linalg.norm(d))
+        if L < 1e-9:
+            continue
+        e = d / L
+        stbd = np.array([-e[1], e[0]])  # heading (cos ψ, sin ψ) -> starboard (−sin ψ, cos ψ)
+        for o in mission.obstacles:
+            rel = np.asarray(o.center) - starts[i, :2]
+            along = float(rel @ e)
+            lat = float(rel @ stbd)  # obstacle centre to starboard when > 0
+            if -o.clearance_radius < along < L + o.clearance_radius and abs(lat) < 1.3 * o.clearance_radius:
+                side = -1.0 if lat > 0 else 1.0
+                amp = side * (1.3 * o.clearance_radius + abs(lat))
+                width = max(2.0 * o.clearance_radius / L, 0.08)
+                bumps[i].append((amp, min(max(along / L, 0.05), 0.95), width))
+    return bumps
+
+
+def guess(mission: Mission, T, *, x0=None, goals=None):
+    """A guess curve ``(x (N+1, nV), u (N, 2V))`` — straight lines, with bumps — as jnp arrays.
+
+    ``T`` may be traced (the guess is built inside ``vmap`` over T).
+    """
+    V, N = mission.n_vehicles, mission.N
+    x0 = (initial_state(mission) if x0 is None else np.asarray(x0)).reshape(V, NX)
+    goals = np.array([v.goal for v in mission.vehicles]) if goals is None else np.asarray(goals)
+    bumps = lateral_offsets(mission, x0[:, :3], goals)
+    s = np.linspace(0.0, 1.0, N + 1)
+    xs, us = [], []
+    cur_fn, cur_p = mission.current.fn, mission.current.params
+    for i, veh in enumerate(mission.vehicles):
+        d = goals[i, :2] - x0[i, :2]
+        L = float(np.linalg.norm(d))
+        e = d / L if L > 1e-9 else np.array([math.cos(x0[i, 2]), math.sin(x0[i, 2])])
+        stbd = np.array([-e[1], e[0]])
+        lat = np.zeros_like(s)
+        dlat = np.zeros_like(s)
+        for amp, s0, w in bumps[i]:
+            g = np.exp(-0.5 * ((s - s0) / w) ** 2) * np.sin(np.pi * s)
+            dg = np.gradient(g, s)
+            lat += amp * g
+            dlat += amp * dg
+        pos = x0[i, None, :2] + s[:, None] * d[None, :] + lat[:, None] * stbd[None, :]
+        dpos_ds = d[None, :] + dlat[:, None] * stbd[None, :]
+        heading = np.arctan2(dpos_ds[:, 1], dpos_ds[:, 0])
+        heading = x0[i, 2] + np.unwrap(np.concatenate([[0.0], _wrap(heading - x0[i, 2])]))[1:]
+        speed_ground = jnp.asarray(np.linalg.norm(dpos_ds, axis=1)) / T  # m/s along the path
+        t = jnp.asarray(s) * T
+        vc = jax.vmap(lambda a, b, tt: jnp.stack(cur_fn(a, b, tt, cur_p)))(
+            jnp.asarray(pos[:, 0]), jnp.asarray(pos[:, 1]), t)
+        hdir = jnp.stack([jnp.cos(heading), jnp.sin(heading)], axis=1)
+        u_r = jnp.maximum(speed_ground - jnp.sum(vc * hdir, axis=1), 0.05)
+        xi = jnp.stack([jnp.asarray(pos[:, 0]), jnp.asarray(pos[:, 1]), jnp.asarray(heading), u_r,
+                        jnp.zeros(N + 1), jnp.zeros(N + 1)], axis=1)
+        xs.append(xi)
+        us.append(jnp.repeat(steady_propeller_speed(u_r[:-1], veh.params)[:, None], 2, axis=1))
+    x = jnp.stack(xs, axis=1).reshape(N + 1, V * NX)
+    u = jnp.stack(us, axis=1).reshape(N, V * NU)
+    return x, u
+
+
+def steady_propeller_speed(u_r, params):
+    """Propeller speed (rps, both) holding a steady surge ``u_r``: 2 T(n, u_r) = d_u(u_r) u_r."""
+    p = params
+    drag = (-p.X_u - p.X_uu * jnp.abs(u_r)) * u_r
+    a = p.rho * p.D**4 * p.K_T0
+    b = p.rho * p.D**3 * p.K_T1 * u_r
+    n = (-b + jnp.sqrt(b * b + 2.0 * a * drag)) / (2.0 * a)
+    return jnp.clip(n, p.n_min + 2.0, p.n_max - 2.0)

@@ -1,0 +1,246 @@
+"""Mission descriptions: vehicles, goals, obstacles, current, safety, formation, way-points.
+
+Plain frozen dataclasses, validated on construction (``ValueError`` naming the
+field).  Positions in m, headings in rad, times in s.  A :class:`Mission` is
+turned into a PRONTO problem by :mod:`pronto_jax.missions.build`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Optional, Sequence
+
+import numpy as np
+
+from ..currents import Current
+from ..vehicles.medusa import MedusaParams
+
+OBJECTIVES = ("energy", "time")
+
+
+def _vec(name, value, size):
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name}: expected {size} numbers, got {value!r}") from err
+    if a.shape != (size,):
+        raise ValueError(f"{name}: expected {size} numbers, got {value!r}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: expected finite numbers, got {value!r}")
+    return tuple(float(v) for v in a)
+
+
+def _number(name, value, *, positive=False, nonnegative=False):
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name}: expected a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{name}: expected a finite number, got {value!r}")
+    if positive and v <= 0:
+        raise ValueError(f"{name}: expected a number > 0, got {value!r}")
+    if nonnegative and v < 0:
+        raise ValueError(f"{name}: expected a number >= 0, got {value!r}")
+    return v
+
+
+@dataclasses.dataclass(frozen=True)
+class Vehicle:
+    """One Medusa: ``start`` and ``goal`` are (x, y, ψ) in m, m, rad; it starts at rest."""
+
+    start: tuple
+    goal: tuple
+    params: MedusaParams = dataclasses.field(default_factory=MedusaParams)
+    name: str = ""
+
+    def __post_init__(self):
+        label = f"vehicle {self.name!r}" if self.name else "vehicle"
+        object.__setattr__(self, "start", _vec(f"{label} start", self.start, 3))
+        object.__setattr__(self, "goal", _vec(f"{label} goal", self.goal, 3))
+        if not isinstance(self.params, MedusaParams):
+            raise ValueError(f"{label} params: expected a MedusaParams, got {type(self.params).__name__}")
+        self.params.validate()
+
+
+@dataclasses.dataclass(frozen=True)
+class Obstacle:
+    """A fixed circle: ``center`` (x, y) m, ``radius`` m, ``safety`` distance m (thesis eq. 29).
+
+    The vehicle must keep ``‖p − center‖ ≥ radius + safety``.
+    """
+
+    center: tuple
+    radius: float
+    safety: float = 0.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "center", _vec("obstacle center", self.center, 2))
+        object.__setattr__(self, "radius", _number("obstacle radius", self.radius, positive=True))
+        object.__setattr__(self, "safety", _number("obstacle safety", self.safety, nonnegative=True))
+
+    @property
+    def clearance_radius(self) -> float:
+        """D_obs = radius + safety (m)."""
+        return self.radius + self.safety
+
+
+@dataclasses.dataclass(frozen=True)
+class Formation:
+    """Leader-follower formation (thesis eqs. 32-35, 37).
+
+    ``offsets[i]`` is vehicle i's place (x_b, y_b) in the leader's body frame
+    (``None`` or (0, 0) for the leader); desired inertial position
+    ``p_w,i = p_l + d (cos(ψ_l + atan2(y_b, x_b)), sin(ψ_l + atan2(y_b, x_b)))``,
+    ``d = ‖(x_b, y_b)‖``.  Penalty ``weight · Σ_i ‖p_i − p_w,i‖²`` in the running cost.
+    """
+
+    leader: int
+    offsets: tuple
+    weight: float = 1.0
+
+    def __post_init__(self):
+        if isinstance(self.leader, bool) or not isinstance(self.leader, (int, np.integer)) or self.leader < 0:
+            raise ValueError(f"formation leader: expected a vehicle index >= 0, got {self.leader!r}")
+        offs = []
+        for i, o in enumerate(self.offsets):
+            offs.append((0.0, 0.0) if o is None else _vec(f"formation offsets[{i}]", o, 2))
+        object.__setattr__(self, "offsets", tuple(offs))
+        object.__setattr__(self, "weight", _number("formation weight", self.weight, nonnegative=True))
+
+
+@dataclasses.dataclass(frozen=True)
+class Waypoint:
+    """A way-point for the leader (or the single vehicle): position (x, y) m, heading rad."""
+
+    position: tuple
+    heading: float
+
+    def __post_init__(self):
+        object.__setattr__(self, "position", _vec("waypoint position", self.position, 2))
+        object.__setattr__(self, "heading", _number("waypoint heading", self.heading))
+
+
+@dataclasses.dataclass(frozen=True)
+class Tuning:
+    """Cost weights of the mission problem (defaults suit the Medusa scenarios).
+
+    terminal_position: weight on ‖p(T) − p_goal‖² (per m²); terminal_heading: on
+    2(1 − cos(ψ(T) − ψ_goal)); energy_weight: on the electrical power in kW (the
+    running cost is then in kJ); time_energy_weight: the same weight during a
+    minimum-time search (small: it only regularises); regulator weights of the
+    projection: Q_r per state (x, y, ψ, u_r, v_r, r), R_r per input.
+    """
+
+    terminal_position: float = 100.0
+    terminal_heading: float = 100.0
+    energy_weight: float = 1.0
+    time_energy_weight: float = 0.02
+    Q_r: tuple = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    R_r: float = 1e-2
+    eps_start: float = 1.0
+    eps_end: float = 1e-3
+    delta_start: float = 0.5
+    delta_end: float = 1e-2
+    barrier_stages: int = 4
+    max_iter: int = 150
+
+
+@dataclasses.dataclass(frozen=True)
+class Mission:
+    """A mission for one or many Medusa vehicles.
+
+    objective: "energy" (minimum energy at the final time ``T``) or "time"
+    (the smallest valid ``T`` in ``T_bounds``); ``N`` grid steps (per leg for
+    way-point missions); ``current`` a :class:`pronto_jax.currents.Current`;
+    ``vehicle_distance`` the minimum separation D_v between any two vehicles
+    (thesis eq. 31), None for no collision constraints.
+    """
+
+    vehicles: tuple
+    objective: str = "energy"
+    T: Optional[float] = None
+    T_bounds: Optional[tuple] = None
+    N: int = 500
+    current: Current = dataclasses.field(default_factory=Current.none)
+    obstacles: tuple = ()
+    vehicle_distance: Optional[float] = None
+    formation: Optional[Formation] = None
+    waypoints: tuple = ()
+    tuning: Tuning = dataclasses.field(default_factory=Tuning)
+    name: str = "mission"
+
+    def __post_init__(self):
+        vehicles = tuple(self.vehicles)
+        if not vehicles or not all(isinstance(v, Vehicle) for v in vehicles):
+            raise ValueError("vehicles: expected at least one Vehicle")
+        object.__setattr__(self, "vehicles", vehicles)
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"objective: expected one of {OBJECTIVES}, got {self.objective!r}")
+        if isinstance(self.N, bool) or not isinstance(self.N, (int, np.integer)) or self.N < 2:
+            raise ValueError(f"N: expected an integer >= 2, got {self.N!r}")
+        if self.T is not None:
+            object.__setattr__(self, "T", _number("T", self.T, positive=True))
+        if self.T_bounds is not None:
+            lo, hi = _vec("T_bounds", self.T_bounds, 2)
+            if not 0 < lo < hi:
+                raise ValueError(f"T_bounds: expected 0 < lo < hi, got {self.T_bounds!r}")
+            object.__setattr__(self, "T_bounds", (lo, hi))
+        if self.objective == "energy" and self.T is None:
+            raise ValueError("T: an energy mission needs the final time T (s)")
+        if self.objective == "time" and self.T_bounds is None:
+            raise ValueError("T_bounds: a time mission needs T_bounds = [lo, hi] (s)")
+        if not isinstance(self.current, Current):
+            raise ValueError(f"current: expected a pronto_jax.currents.Current, got {type(self.current).__name__}")
+        obstacles = tuple(self.obstacles)
+        if not all(isinstance(o, Obstacle) for o in obstacles):
+            raise ValueError("obstacles: expected Obstacle objects")
+        object.__setattr__(self, "obstacles", obstacles)
+        waypoints = tuple(self.waypoints)
+        if not all(isinstance(w, Waypoint) for w in waypoints):
+            raise ValueError("waypoints: expected Waypoint objects")
+        object.__setattr__(self, "waypoints", waypoints)
+        if self.vehicle_distance is not None:
+            object.__setattr__(self, "vehicle_distance",
+                               _number("vehicle_distance", self.vehicle_distance, positive=True))
+        if self.formation is not None:
+            if not isinstance(self.formation, Formation):
+                raise ValueError("formation: expected a Formation")
+            if self.formation.leader >= len(vehicles):
+                raise ValueError(f"formation leader: vehicle {self.formation.leader} does not exist "
+                                 f"({len(vehicles)} vehicles)")
+            if len(self.formation.offsets) != len(vehicles):
+                raise ValueError(f"formation offsets: expected one per vehicle ({len(vehicles)}), "
+                                 f"got {len(self.formation.offsets)}")
+        self._check_geometry()
+
+    def _check_geometry(self):
+        for i, v in enumerate(self.vehicles):
+            for j, o in enumerate(self.obstacles):
+                for what, pose in (("start", v.start), ("goal", v.goal)):
+                    d = math.hypot(pose[0] - o.center[0], pose[1] - o.center[1])
+                    if d < o.clearance_radius:
+                        raise ValueError(
+                            f"vehicle {i} {what}: ({pose[0]:g}, {pose[1]:g}) is inside obstacle {j} "
+                            f"(centre {o.center}, radius + safety {o.clearance_radius:g} m)")
+            for j, w in enumerate(self.waypoints):
+                pass
+        for j, w in enumerate(self.waypoints):
+            for k, o in enumerate(self.obstacles):
+                if math.hypot(w.position[0] - o.center[0], w.position[1] - o.center[1]) < o.clearance_radius:
+                    raise ValueError(f"waypoint {j}: {w.position} is inside obstacle {k}")
+        if self.vehicle_distance is not None:
+            for i in range(len(self.vehicles)):
+                for j in range(i + 1, len(self.vehicles)):
+                    for what in ("start", "goal"):
+                        a, b = getattr(self.vehicles[i], what), getattr(self.vehicles[j], what)
+                        d = math.hypot(a[0] - b[0], a[1] - b[1])
+                        if d < self.vehicle_distance and not (what == "goal" and self.waypoints):
+                            raise ValueError(
+                                f"vehicles {i} and {j}: {what}s are {d:g} m apart, closer than "
+                                f"vehicle_distance {self.vehicle_distance:g} m")
+
+    @property
+    def n_vehicles(self) -> int:
+        return len(self.vehicles)
+
+    def replace(self, **changes) -> "Mission":
+        return dataclasses.replace(self, **changes)
