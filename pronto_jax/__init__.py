@@ -3,9 +3,31 @@
 Importing this package enables float64 in JAX (``jax_enable_x64``): every
 array in a solve is double precision.
 """
+import os as _os
+
 import jax
 
 jax.config.update("jax_enable_x64", True)
+
+
+def _enable_compilation_cache():
+    """Keep compiled solves on disk so that a new process skips the XLA compile.
+
+    ``PRONTO_JAX_CACHE`` names the folder (default ``~/.cache/pronto_jax/xla``);
+    set it to ``off`` to disable.  A user who configured JAX's cache keeps theirs.
+    """
+    where = _os.environ.get("PRONTO_JAX_CACHE", _os.path.join(_os.path.expanduser("~"), ".cache", "pronto_jax", "xla"))
+    if where.lower() in ("off", "0", "none", "") or jax.config.jax_compilation_cache_dir:
+        return
+    try:
+        _os.makedirs(where, exist_ok=True)
+        jax.config.update("jax_compilation_cache_dir", where)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    except OSError:  # an unwritable home: compile every time
+        pass
+
+
+_enable_compilation_cache()
 
 from .barrier import barrier, hockey_stick  # noqa: E402
 from .discretize import RK4, INTEGRATORS  # noqa: E402

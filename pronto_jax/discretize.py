@@ -19,6 +19,7 @@ import functools
 from typing import NamedTuple
 
 import diffrax
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -106,16 +107,25 @@ def rk_step(f, x, u, t, h, params, tab: Tableau):
     """One explicit Runge-Kutta step with the input held: ``x + h Σ_i b_i k_i``.
 
     ``k_i = f(x + h Σ_j a_ij k_j, u, t + c_i h, params)``.  ``x: (n,)``, ``u: (m,)``.
+    The stages run in a ``lax.scan`` so that ``f`` (and each of its derivatives)
+    appears once in the compiled program rather than once per stage: this cuts
+    the compile time of the solve several times over.
     """
-    ks = []
-    for i in range(len(tab.b)):
-        xi = x
-        for j in range(i):
-            if tab.a[i, j] != 0.0:
-                xi = xi + (h * tab.a[i, j]) * ks[j]
-        ks.append(f(xi, u, t + tab.c[i] * h, params))
-    incr = sum(float(tab.b[i]) * ks[i] for i in range(len(ks)) if tab.b[i] != 0.0)
-    return x + h * incr
+    s = len(tab.b)
+    if s == 1:
+        return x + h * float(tab.b[0]) * f(x, u, t, params)
+    a = jnp.asarray(tab.a, dtype=x.dtype)
+    c = jnp.asarray(tab.c, dtype=x.dtype)
+
+    def stage(ks, inp):
+        i, a_i, c_i = inp
+        xi = x + h * (a_i @ ks)
+        ki = f(xi, u, t + c_i * h, params)
+        return ks.at[i].set(ki), None
+
+    ks0 = jnp.zeros((s,) + x.shape, dtype=jnp.result_type(x, h))
+    ks, _ = jax.lax.scan(stage, ks0, (jnp.arange(s), a, c))
+    return x + h * (jnp.asarray(tab.b, dtype=x.dtype) @ ks)
 
 
 def grid(T, N: int):
@@ -126,3 +136,70 @@ def grid(T, N: int):
     """
     tau = jnp.linspace(0.0, 1.0, N + 1)
     return T * tau, T / N
+
+
+class Stages(NamedTuple):
+    """What one RK step's derivatives need from its stages (for one grid point).
+
+    ``X (s, n)`` the stage states, ``fz (s, n, n+m)`` the Jacobians of ``f`` there,
+    ``J (s, n+m, n+m)`` the Jacobian of ``(X_i, u)`` with respect to ``z = (x, u)``.
+    """
+
+    X: jax.Array
+    fz: jax.Array
+    J: jax.Array
+
+
+def rk_linearize(f, x, u, t, h, params, tab: Tableau):
+    """``A = ∂F/∂x``, ``B = ∂F/∂u`` of one RK step, by the chain rule over the stages.
+
+    ``G_i = ∂k_i/∂z = f_z(X_i, u) J_i``, ``J_i = [[I + h Σ_{j<i} a_ij G_j], [0 I]]``,
+    ``[A B] = [I 0] + h Σ_i b_i G_i``.  Only the Jacobian of the continuous ``f``
+    is differentiated, never the composed step (a much smaller program).
+    Returns ``(A (n, n), B (n, m), Stages)``.
+    """
+    n, m = x.shape[0], u.shape[0]
+    s = len(tab.b)
+    jac = jax.jacfwd(lambda xx, uu, tt: f(xx, uu, tt, params), argnums=(0, 1))
+    top0 = jnp.concatenate([jnp.eye(n), jnp.zeros((n, m))], axis=1)
+    bottom = jnp.concatenate([jnp.zeros((m, n)), jnp.eye(m)], axis=1)
+    Xs, fzs, Js, ks, Gs = [], [], [], [], []
+    for i in range(s):
+        Xi, top = x, top0
+        for j in range(i):
+            if tab.a[i, j] != 0.0:
+                Xi = Xi + (h * tab.a[i, j]) * ks[j]
+                top = top + (h * tab.a[i, j]) * Gs[j]
+        ti = t + tab.c[i] * h
+        ki = f(Xi, u, ti, params)
+        fx, fu = jac(Xi, u, ti)
+        fz = jnp.concatenate([fx, fu], axis=1)
+        Ji = jnp.concatenate([top, bottom], axis=0)
+        Xs.append(Xi), fzs.append(fz), Js.append(Ji), ks.append(ki), Gs.append(fz @ Ji)
+    AB = top0 + h * sum(float(tab.b[i]) * Gs[i] for i in range(s) if tab.b[i] != 0.0)
+    return AB[:, :n], AB[:, n:], Stages(jnp.stack(Xs), jnp.stack(fzs), jnp.stack(Js))
+
+
+def rk_weighted_hessian(f, stages: Stages, u, t, h, params, tab: Tableau, q):
+    """``∇²_z (qᵀ F(z))`` of one RK step from its stages (the second-order adjoint).
+
+    Stage adjoints ``μ_i = h b_i q + h Σ_{j>i} a_ji f_x(X_j)ᵀ μ_j``; then
+    ``∇²(qᵀF) = Σ_i J_iᵀ ∇²_{(x,u)}(μ_iᵀ f)(X_i, u) J_i``.
+    """
+    n = stages.X.shape[-1]
+    s = len(tab.b)
+    mus = [None] * s
+    for i in reversed(range(s)):
+        mu = h * float(tab.b[i]) * q
+        for j in range(i + 1, s):
+            if tab.a[j, i] != 0.0:
+                mu = mu + (h * tab.a[j, i]) * (stages.fz[j][:, :n].T @ mus[j])
+        mus[i] = mu
+    mu = jnp.stack(mus)
+
+    def weighted_f(z, ti, mu_i):
+        return mu_i @ f(z[:n], z[n:], ti, params)
+
+    z = jnp.concatenate([stages.X, jnp.broadcast_to(u, (s,) + u.shape)], axis=1)
+    H = jax.vmap(jax.hessian(weighted_f))(z, t + jnp.asarray(tab.c) * h, mu)
+    return jnp.einsum("sai,sab,sbj->ij", stages.J, H, stages.J)

@@ -57,6 +57,8 @@ class Discretization(NamedTuple):
     terminal: callable  # m(x)
     cost: callable  # J(x, u, eps, delta)
     raw_constraints: Optional[callable]
+    linearize: callable  # (x, u, t_k) -> (A, B, Stages)
+    weighted_hessian: callable  # (Stages, u, t_k, q) -> ∇²(qᵀF)
 
 
 def discretization(problem: Problem, integrator="rk4", hockey=()) -> Discretization:
@@ -86,12 +88,20 @@ def discretization(problem: Problem, integrator="rk4", hockey=()) -> Discretizat
         run = jax.vmap(running, (0, 0, 0, None, None))(x[:-1], u, t[:-1], eps, delta)
         return h * jnp.sum(run) + terminal(x[-1])
 
+    def linearize(x, u, tk):
+        return discretize.rk_linearize(f, x, u, tk, h, p, tab)
+
+    def weighted_hessian(stages, u, tk, q):
+        return discretize.rk_weighted_hessian(f, stages, u, tk, h, p, tab, q)
+
     raw = None if c is None else (lambda x, u, tk: c(x, u, tk, p))
-    return Discretization(t, h, step, running, terminal, cost, raw)
+    return Discretization(t, h, step, running, terminal, cost, raw, linearize, weighted_hessian)
 
 
 def _linearize(d: Discretization, x, u):
-    return jax.vmap(jax.jacfwd(d.step, argnums=(0, 1)))(x[:-1], u, d.t[:-1])
+    """``A (N, n, n)``, ``B (N, n, m)`` along the grid."""
+    A, B, _ = jax.vmap(d.linearize)(x[:-1], u, d.t[:-1])
+    return A, B
 
 
 def _diverged(x, threshold):
@@ -117,7 +127,7 @@ def newton_step_data(d: Discretization, x, u, eps, delta, Qr, Rr, Pr1):
     """
     n = x.shape[-1]
     t, h = d.t, d.h
-    A, B = _linearize(d, x, u)
+    A, B, stages = jax.vmap(d.linearize)(x[:-1], u, t[:-1])
     lx, lu = jax.vmap(jax.grad(d.running, argnums=(0, 1)), (0, 0, 0, None, None))(
         x[:-1], u, t[:-1], eps, delta)
     hlx, hlu = h * lx, h * lu
@@ -125,16 +135,12 @@ def newton_step_data(d: Discretization, x, u, eps, delta, Qr, Rr, Pr1):
     hQr, hRr = h * Qr, h * Rr
     K, q_next = regulator_and_costate(A, B, hlx, hlu, mx, hQr, hRr, Pr1)
 
-    def weighted(xu, tk, q):
-        xk, uk = xu[:n], xu[n:]
-        return h * d.running(xk, uk, tk, eps, delta) + q @ d.step(xk, uk, tk)
-
     def running_h(xu, tk):
         return h * d.running(xu[:n], xu[n:], tk, eps, delta)
 
     xu = jnp.concatenate([x[:-1], u], axis=1)
-    W = jax.vmap(jax.hessian(weighted))(xu, t[:-1], q_next)
     Wl = jax.vmap(jax.hessian(running_h))(xu, t[:-1])
+    W = Wl + jax.vmap(d.weighted_hessian)(stages, u, t[:-1], q_next)
     WN = jax.hessian(d.terminal)(x[-1])
     direction, kind = descent_direction(A, B, W, WN, hlx, hlu, mx, hQr, hRr, Pr1, Wl)
     return K, direction, kind

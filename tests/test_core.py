@@ -226,3 +226,23 @@ def test_diverging_problem_reports_diverged_with_finite_trajectory():
     assert sol.status_name == "diverged"
     assert np.all(np.isfinite(np.asarray(sol.x))) and np.all(np.isfinite(np.asarray(sol.u)))
     assert not bool(sol.converged)
+
+
+def test_stagewise_rk_derivatives_equal_autodiff_of_the_step():
+    """A, B and ∇²(qᵀF) by the stage-wise chain rule equal jax's derivatives of the composed step."""
+    from pronto_jax import discretize as dz
+
+    def f(x, u, t, p):
+        return jnp.array([x[1] * jnp.cos(x[2]) + u[0] * t, -jnp.sin(x[0]) * x[2] + u[0] * u[1],
+                          x[0] * x[1] + jnp.tanh(u[1] * x[2])])
+
+    x, u, q = jnp.array([0.3, -0.2, 0.5]), jnp.array([0.5, -0.7]), jnp.array([0.3, 1.2, -0.8])
+    for name in dz.INTEGRATORS:
+        tab = dz.tableau(name)
+        A, B, st = dz.rk_linearize(f, x, u, 0.3, 0.1, None, tab)
+        Ar, Br = jax.jacfwd(lambda a, b: dz.rk_step(f, a, b, 0.3, 0.1, None, tab), (0, 1))(x, u)
+        H = dz.rk_weighted_hessian(f, st, u, 0.3, 0.1, None, tab, q)
+        Hr = jax.hessian(lambda z: q @ dz.rk_step(f, z[:3], z[3:], 0.3, 0.1, None, tab))(jnp.concatenate([x, u]))
+        np.testing.assert_allclose(A, Ar, atol=1e-14)
+        np.testing.assert_allclose(B, Br, atol=1e-14)
+        np.testing.assert_allclose(H, Hr, atol=1e-13)
