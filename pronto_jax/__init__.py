@@ -1,11 +1,18 @@
 """pronto_jax: PRONTO trajectory optimisation in JAX for marine vehicles.
 
 Importing this package enables float64 in JAX (``jax_enable_x64``): every
-array in a solve is double precision.
+array in a solve is double precision.  It also keeps compiled programs in a
+persistent cache (``PRONTO_JAX_CACHE``) and sets ``EQX_ON_ERROR=nan`` unless
+already set (so that the cached programs carry no host callbacks).
 """
 import os as _os
 
-import jax
+# equinox (under diffrax) reports run-time errors through host callbacks unless told
+# otherwise; executables with host callbacks are never written to the persistent
+# compilation cache.  Errors inside a solve are reported as statuses here instead.
+_os.environ.setdefault("EQX_ON_ERROR", "nan")
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

@@ -13,6 +13,7 @@ collisions): β_δ(σ(z)) → 0 far from the obstacle, so being far costs nothin
 """
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
@@ -43,6 +44,7 @@ def schedule(start: float, end: float, stages: int) -> np.ndarray:
         return np.array([end], dtype=float)
     rate = (end / start) ** (1.0 / (stages - 1))
     sched = optax.exponential_decay(init_value=start, transition_steps=1, decay_rate=rate)
-    vals = np.array([float(sched(s)) for s in range(stages)])
+    with jax.ensure_compile_time_eval():  # concrete even when called while tracing
+        vals = np.array([float(sched(s)) for s in range(stages)])
     vals[-1] = end
     return vals

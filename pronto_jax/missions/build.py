@@ -170,8 +170,8 @@ def build_problem(mission: Mission, T=None, *, x0=None, objective=None, goals=No
 def options(mission: Mission) -> Options:
     tun = mission.tuning
     V = mission.n_vehicles
-    return Options(Q_r=np.tile(np.asarray(tun.Q_r, dtype=float), V), R_r=tun.R_r,
-                   P_r1=np.tile(np.asarray(tun.Q_r, dtype=float), V),
+    q = tuple(float(v) for v in tun.Q_r) * V  # tuples: Options stays hashable (a jit static argument)
+    return Options(Q_r=q, R_r=tun.R_r, P_r1=q,
                    eps_start=tun.eps_start, eps_end=tun.eps_end, delta_start=tun.delta_start,
                    delta_end=tun.delta_end, barrier_stages=tun.barrier_stages, max_iter=tun.max_iter)
 

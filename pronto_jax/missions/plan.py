@@ -1,0 +1,328 @@
+"""Solving missions: minimum energy at a given T, minimum time by a batched T search,
+the energy-time trade-off, and way-point chains; every plan verified.
+
+A plan is *valid* when the solve converged, every vehicle ends within 0.5 m and
+10° of its goal, and every constraint (propeller speeds, obstacle safety
+circles, inter-vehicle distance) holds on the grid and on a continuous-time
+re-simulation of the plan under its feedback law ``u = u_k + K_k (x_k − x)``
+(adaptive diffrax solver, thrusters saturating at their limits).
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+from typing import Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import solve
+from ..solution import STATUS_NAMES, Solution
+from ..vehicles import medusa
+from ..verify import resimulate
+from . import build
+from .spec import Mission, Vehicle
+
+POSITION_TOL_M = 0.5
+HEADING_TOL_DEG = 10.0
+RESIM_SAMPLES = 4
+
+
+# -- figures of merit (pure JAX: vmap-able over a batch of plans) ------------------------------
+def _positions(X, V):
+    return X.reshape(X.shape[0], V, build.NX)[..., :2]
+
+
+def _obstacle_clearance(pos, p, n_obstacles):
+    """min over time, vehicles, obstacles of ‖p − c‖ − D_obs (m); +inf without obstacles."""
+    if not n_obstacles:
+        return jnp.inf
+    ob = p["obstacles"]
+    d = jnp.linalg.norm(pos[:, :, None, :] - ob[None, None, :, :2], axis=-1) - ob[None, None, :, 2]
+    return jnp.min(d)
+
+
+def _separation(pos, V):
+    """min over time and pairs of ‖p_i − p_j‖ (m); +inf for one vehicle."""
+    if V < 2:
+        return jnp.inf
+    P = build.pairs(V)
+    i, j = np.array([a for a, _ in P]), np.array([b for _, b in P])
+    return jnp.min(jnp.linalg.norm(pos[:, i] - pos[:, j], axis=-1))
+
+
+def plan_metrics(structure: build.Structure, problem, sol: Solution, resim):
+    """Figures of merit of a plan on the grid and on its re-simulation (arrays)."""
+    V, O = structure.n_vehicles, structure.n_obstacles
+    p = problem.params
+    xN = sol.x[-1].reshape(V, build.NX)
+    pos_err = jnp.linalg.norm(xN[:, :2] - p["goal"][:, :2], axis=1)
+    dpsi = xN[:, medusa.IPSI] - p["goal"][:, 2]
+    head_err = jnp.abs(jnp.rad2deg(jnp.arctan2(jnp.sin(dpsi), jnp.cos(dpsi))))
+    pos_g, pos_r = _positions(sol.x, V), _positions(resim.x, V)
+    h = sol.t[1] - sol.t[0]
+    energy = jax.vmap(lambda uu, vp: h * jnp.sum(jax.vmap(medusa.power, (0, None))(uu, vp)) / 3600.0,
+                      (1, 0))(sol.u.reshape(-1, V, build.NU), p["vehicles"])
+    n_min, n_max = jnp.min(p["vehicles"].n_min), jnp.max(p["vehicles"].n_max)
+    m = dict(
+        terminal_position_error_m=pos_err, terminal_heading_error_deg=head_err, energy_wh=energy,
+        clearance_grid=_obstacle_clearance(pos_g, p, O), clearance_resim=_obstacle_clearance(pos_r, p, O),
+        separation_grid=_separation(pos_g, V), separation_resim=_separation(pos_r, V),
+        rps_min=jnp.min(sol.u), rps_max=jnp.max(sol.u),
+        gap=jnp.max(jnp.abs(resim.x_at_grid - sol.x)), resim_ok=resim.ok,
+    )
+    D_v = p.get("D_v", 0.0)
+    ok = (sol.status == 0)
+    ok &= jnp.all(pos_err <= POSITION_TOL_M) & jnp.all(head_err <= HEADING_TOL_DEG)
+    ok &= (m["clearance_grid"] >= 0) & (m["clearance_resim"] >= 0)
+    ok &= (m["separation_grid"] >= D_v) & (m["separation_resim"] >= D_v)
+    ok &= (m["rps_min"] >= n_min - 1e-9) & (m["rps_max"] <= n_max + 1e-9) & resim.ok
+    ok &= jnp.all(jnp.isfinite(sol.x)) & jnp.all(jnp.isfinite(sol.u))
+    m["valid"] = ok
+    return m
+
+
+def _solve_and_check(structure, problem, guess, options):
+    sol = solve(problem, guess, options=options)
+    V = structure.n_vehicles
+    lo = jnp.tile(jnp.stack([problem.params["vehicles"].n_min] * 2, axis=1), 1).reshape(-1)
+    hi = jnp.tile(jnp.stack([problem.params["vehicles"].n_max] * 2, axis=1), 1).reshape(-1)
+    resim = resimulate(problem, sol, samples_per_step=RESIM_SAMPLES, input_bounds=(lo, hi), reference="hermite")
+    return sol, resim, plan_metrics(structure, problem, sol, resim)
+
+
+# -- results -------------------------------------------------------------------------------
+@dataclasses.dataclass
+class MissionResult:
+    """A solved (and verified) mission plan, with host-side numbers for reports.
+
+    Trajectories per vehicle: ``x (V, N+1, 6)`` with the state layout of
+    :mod:`pronto_jax.vehicles.medusa`, ``u (V, N, 2)`` propeller speeds (rps),
+    ``t (N+1,)`` s; ``resim_t, resim_x`` the continuous re-simulation.
+    """
+
+    mission: Mission
+    objective: str
+    T: float
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    resim_t: np.ndarray
+    resim_x: np.ndarray
+    solution: Solution
+    valid: bool
+    status: str
+    converged: bool
+    iterations: int
+    energy_wh: np.ndarray
+    terminal_position_error_m: np.ndarray
+    terminal_heading_error_deg: np.ndarray
+    min_obstacle_clearance_m: Optional[float]
+    min_obstacle_clearance_resim_m: Optional[float]
+    min_vehicle_separation_m: Optional[float]
+    min_vehicle_separation_resim_m: Optional[float]
+    rps_min: float
+    rps_max: float
+    discretisation_gap: float
+    compile_seconds: float = float("nan")
+    solve_seconds: float = float("nan")
+    legs: list = dataclasses.field(default_factory=list)
+    searched_T: Optional[np.ndarray] = None
+    searched_valid: Optional[np.ndarray] = None
+    message: str = ""
+
+    @property
+    def total_energy_wh(self) -> float:
+        return float(np.sum(self.energy_wh))
+
+    @property
+    def terminal_position_error(self) -> float:
+        return float(np.max(self.terminal_position_error_m))
+
+    def summary(self) -> dict:
+        """A JSON-ready summary (SI units; propeller speeds in rps)."""
+        vehicles = []
+        for i, v in enumerate(self.mission.vehicles):
+            vehicles.append(dict(name=v.name or f"vehicle{i + 1}", start=list(v.start), goal=list(v.goal),
+                                 energy_wh=float(self.energy_wh[i]),
+                                 terminal_position_error_m=float(self.terminal_position_error_m[i]),
+                                 terminal_heading_error_deg=float(self.terminal_heading_error_deg[i])))
+        return dict(
+            mission=self.mission.name, objective=self.objective, T=float(self.T),
+            energy_wh=self.total_energy_wh, valid=bool(self.valid), converged=bool(self.converged),
+            status=self.status, message=self.message, iterations=int(self.iterations),
+            terminal_position_error_m=self.terminal_position_error,
+            terminal_heading_error_deg=float(np.max(self.terminal_heading_error_deg)),
+            min_obstacle_clearance_m=self.min_obstacle_clearance_m,
+            min_obstacle_clearance_resim_m=self.min_obstacle_clearance_resim_m,
+            min_vehicle_separation_m=self.min_vehicle_separation_m,
+            min_vehicle_separation_resim_m=self.min_vehicle_separation_resim_m,
+            rpm_min=float(self.rps_min), rpm_max=float(self.rps_max),
+            discretisation_gap=float(self.discretisation_gap),
+            compile_seconds=float(self.compile_seconds), solve_seconds=float(self.solve_seconds),
+            N=int(self.mission.N), legs=len(self.legs) or 1, vehicles=vehicles,
+        )
+
+
+def _finite_or_none(v):
+    v = float(v)
+    return None if not math.isfinite(v) else v
+
+
+def _result(mission, objective, T, sol, resim, metrics, *, timing=(float("nan"), float("nan")), **extra):
+    V = mission.n_vehicles
+    x = np.asarray(sol.x).reshape(-1, V, build.NX).transpose(1, 0, 2)
+    u = np.asarray(sol.u).reshape(-1, V, build.NU).transpose(1, 0, 2)
+    mt = {k: np.asarray(v) for k, v in metrics.items()}
+    valid = bool(mt["valid"])
+    status = STATUS_NAMES[int(sol.status)]
+    message = "valid plan" if valid else _why_invalid(mission, status, mt)
+    return MissionResult(
+        mission=mission, objective=objective, T=float(T), t=np.asarray(sol.t), x=x, u=u,
+        resim_t=np.asarray(resim.t), resim_x=np.asarray(resim.x).reshape(-1, V, build.NX).transpose(1, 0, 2),
+        solution=sol, valid=valid, status=status, converged=bool(sol.converged),
+        iterations=int(sol.iterations), energy_wh=mt["energy_wh"],
+        terminal_position_error_m=mt["terminal_position_error_m"],
+        terminal_heading_error_deg=mt["terminal_heading_error_deg"],
+        min_obstacle_clearance_m=_finite_or_none(mt["clearance_grid"]) if mission.obstacles else None,
+        min_obstacle_clearance_resim_m=_finite_or_none(mt["clearance_resim"]) if mission.obstacles else None,
+        min_vehicle_separation_m=_finite_or_none(mt["separation_grid"]) if V > 1 else None,
+        min_vehicle_separation_resim_m=_finite_or_none(mt["separation_resim"]) if V > 1 else None,
+        rps_min=float(mt["rps_min"]), rps_max=float(mt["rps_max"]), discretisation_gap=float(mt["gap"]),
+        compile_seconds=timing[0], solve_seconds=timing[1], message=message, **extra)
+
+
+def _why_invalid(mission, status, mt):
+    reasons = []
+    if status != "converged":
+        reasons.append(f"solver status {status}")
+    if np.any(mt["terminal_position_error_m"] > POSITION_TOL_M):
+        reasons.append(f"terminal position error {np.max(mt['terminal_position_error_m']):.3g} m > {POSITION_TOL_M} m")
+    if np.any(mt["terminal_heading_error_deg"] > HEADING_TOL_DEG):
+        reasons.append(f"terminal heading error {np.max(mt['terminal_heading_error_deg']):.3g} deg > {HEADING_TOL_DEG} deg")
+    if mission.obstacles and min(mt["clearance_grid"], mt["clearance_resim"]) < 0:
+        reasons.append(f"obstacle safety circle entered by {-min(mt['clearance_grid'], mt['clearance_resim']):.3g} m")
+    if mission.vehicle_distance and mission.n_vehicles > 1 and \
+            min(mt["separation_grid"], mt["separation_resim"]) < mission.vehicle_distance:
+        reasons.append(f"vehicles {min(mt['separation_grid'], mt['separation_resim']):.3g} m apart "
+                       f"< {mission.vehicle_distance} m")
+    if not bool(mt["resim_ok"]):
+        reasons.append("the continuous re-simulation failed")
+    return "not valid: " + ("; ".join(reasons) if reasons else "a propeller speed outside its limits")
+
+
+# -- solving -------------------------------------------------------------------------------
+@functools.partial(jax.jit, static_argnames=("structure", "options"))
+def _single_jit(problem, guess, *, structure, options):
+    return _solve_and_check(structure, problem, guess, options)
+
+
+@functools.partial(jax.jit, static_argnames=("structure", "options"))
+def _batch(problem, Ts, gx, gu, *, structure, options):
+    """vmap over T of solve + verification: one compiled computation for a whole batch."""
+    TRACE_COUNT["batch"] += 1
+
+    def one(T, x, u):
+        return _solve_and_check(structure, problem.replace(T=T), (x, u), options)
+
+    return jax.vmap(one)(Ts, gx, gu)
+
+
+#: Times the batched search has been traced (compiled), for tests.
+TRACE_COUNT = {"batch": 0}
+
+
+def solve_energy(mission: Mission, T: Optional[float] = None, *, x0=None, goals=None, guess=None,
+                 objective: str = "energy") -> MissionResult:
+    """Minimum energy at the final time ``T`` (default ``mission.T``), verified."""
+    T = mission.T if T is None else float(T)
+    if T is None or not (T > 0 and math.isfinite(T)):
+        raise ValueError(f"T: expected a final time > 0 s, got {T!r}")
+    st = build.structure_of(mission)
+    prob = build.build_problem(mission, T, x0=x0, objective=objective, goals=goals)
+    g = build.guess(mission, T, x0=x0, goals=goals) if guess is None else guess
+    opts = build.options(mission)
+    t0 = time.perf_counter()
+    compiled = _single_jit.lower(prob, g, structure=st, options=opts).compile()
+    t1 = time.perf_counter()
+    sol, resim, mt = compiled(prob, g)
+    jax.block_until_ready(mt)
+    t2 = time.perf_counter()
+    return _result(mission, objective, T, sol, resim, mt, timing=(t1 - t0, t2 - t1))
+
+
+def search_T(mission: Mission, Ts, *, x0=None, goals=None, objective="time"):
+    """Solve and verify the mission at every final time in ``Ts`` in one batched call.
+
+    Returns ``(solutions, resims, metrics)`` batched along the first axis.
+    """
+    Ts = jnp.asarray(Ts, dtype=jnp.float64)
+    if Ts.ndim != 1 or Ts.shape[0] < 1 or not bool(jnp.all(Ts > 0)):
+        raise ValueError("Ts: expected a 1-D array of final times > 0 s")
+    st = build.structure_of(mission)
+    prob = build.build_problem(mission, float(Ts[0]), x0=x0, objective=objective, goals=goals)
+    gx, gu = jax.vmap(lambda T: build.guess(mission, T, x0=x0, goals=goals))(Ts)
+    opts = build.options(mission)
+    return _batch(prob, Ts, gx, gu, structure=st, options=opts)
+
+
+def solve_time(mission: Mission, *, T_bounds=None, batch: int = 16, x0=None, goals=None) -> MissionResult:
+    """Minimum time: the smallest valid T in ``T_bounds`` (default ``mission.T_bounds``).
+
+    One batched solve over ``batch`` values of T spanning the bounds, then a
+    second batch refining inside the bracket ``(last invalid, first valid]``;
+    resolution ``(hi − lo) / (batch − 1)²``.  Reports the plan at the smallest valid T.
+    """
+    lo, hi = mission.T_bounds if T_bounds is None else T_bounds
+    t0 = time.perf_counter()
+    Ts1 = np.linspace(lo, hi, batch)
+    sols, resims, mts = search_T(mission, Ts1, x0=x0, goals=goals)
+    valid1 = np.asarray(mts["valid"])
+    searched_T, searched_valid = [Ts1], [valid1]
+    if not valid1.any():
+        i = batch - 1
+        pick = jax.tree.map(lambda a: a[i], (sols, resims, mts))
+        res = _result(mission, "time", Ts1[i], *pick, timing=(float("nan"), time.perf_counter() - t0),
+                      searched_T=Ts1, searched_valid=valid1)
+        res.message = (f"no valid plan for T in [{lo:g}, {hi:g}] s; showing T = {hi:g} s ({res.message})")
+        return res
+    i = int(np.argmax(valid1))
+    if i > 0:
+        Ts2 = np.linspace(Ts1[i - 1], Ts1[i], batch + 1)[1:]
+        sols2, resims2, mts2 = search_T(mission, Ts2, x0=x0, goals=goals)
+        valid2 = np.asarray(mts2["valid"])
+        searched_T.append(Ts2), searched_valid.append(valid2)
+        j = int(np.argmax(valid2)) if valid2.any() else batch - 1
+        pick = jax.tree.map(lambda a: a[j], (sols2, resims2, mts2))
+        T_best = Ts2[j]
+        if not valid2.any():  # the refinement disagrees with the coarse batch: keep the coarse plan
+            pick = jax.tree.map(lambda a: a[i], (sols, resims, mts))
+            T_best = Ts1[i]
+    else:
+        pick = jax.tree.map(lambda a: a[0], (sols, resims, mts))
+        T_best = Ts1[0]
+    res = _result(mission, "time", T_best, *pick, timing=(float("nan"), time.perf_counter() - t0),
+                  searched_T=np.concatenate(searched_T), searched_valid=np.concatenate(searched_valid))
+    if i == 0:
+        res.message += f" (the lower bound {lo:g} s is already valid: the minimum time may be lower)"
+    return res
+
+
+def tradeoff(mission: Mission, Ts) -> dict:
+    """Energy-time trade-off: minimum energy at each T in ``Ts`` (one batched call)."""
+    sols, resims, mts = search_T(mission, Ts, objective="energy")
+    return dict(T=np.asarray(Ts, dtype=float), energy_wh=np.asarray(jnp.sum(mts["energy_wh"], axis=1)),
+                valid=np.asarray(mts["valid"]), status=[STATUS_NAMES[int(s)] for s in np.asarray(sols.status)])
+
+
+def solve_mission(mission: Mission) -> MissionResult:
+    """Solve a mission as its objective and way-points say."""
+    if mission.waypoints:
+        from .waypoints import solve_waypoints
+        return solve_waypoints(mission)
+    if mission.objective == "time":
+        return solve_time(mission)
+    return solve_energy(mission)
