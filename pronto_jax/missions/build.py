@@ -132,15 +132,16 @@ def mission_params(mission: Mission, *, objective: Optional[str] = None, goals=N
         "current": mission.current.params,
         "goal": jnp.asarray(goal, dtype=jnp.float64),
         "w_pos": jnp.asarray(tun.terminal_position, dtype=jnp.float64),
+        "plan_margin": jnp.asarray(tun.plan_margin, dtype=jnp.float64),
         "w_head": jnp.asarray(tun.terminal_heading, dtype=jnp.float64),
         "energy_weight": jnp.asarray(tun.energy_weight if objective == "energy" else tun.time_energy_weight,
                                      dtype=jnp.float64),
     }
     if mission.obstacles:
-        p["obstacles"] = jnp.array([[*o.center, o.clearance_radius] for o in mission.obstacles],
+        p["obstacles"] = jnp.array([[*o.center, o.clearance_radius + tun.plan_margin] for o in mission.obstacles],
                                    dtype=jnp.float64)
     if mission.vehicle_distance is not None and mission.n_vehicles > 1:
-        p["D_v"] = jnp.asarray(mission.vehicle_distance, dtype=jnp.float64)
+        p["D_v"] = jnp.asarray(mission.vehicle_distance + tun.plan_margin, dtype=jnp.float64)
     if mission.formation is not None:
         p["offsets"] = jnp.asarray(mission.formation.offsets, dtype=jnp.float64)
         p["formation_weight"] = jnp.asarray(mission.formation.weight, dtype=jnp.float64)

@@ -37,11 +37,14 @@ def _positions(X, V):
 
 
 def _obstacle_clearance(pos, p, n_obstacles):
-    """min over time, vehicles, obstacles of ‖p − c‖ − D_obs (m); +inf without obstacles."""
+    """min over time, vehicles, obstacles of ‖p − c‖ − D_obs (m); +inf without obstacles.
+
+    D_obs is the true radius + safety (the plan margin taken off again)."""
     if not n_obstacles:
         return jnp.inf
     ob = p["obstacles"]
-    d = jnp.linalg.norm(pos[:, :, None, :] - ob[None, None, :, :2], axis=-1) - ob[None, None, :, 2]
+    D = ob[None, None, :, 2] - p["plan_margin"]
+    d = jnp.linalg.norm(pos[:, :, None, :] - ob[None, None, :, :2], axis=-1) - D
     return jnp.min(d)
 
 
@@ -74,7 +77,7 @@ def plan_metrics(structure: build.Structure, problem, sol: Solution, resim):
         rps_min=jnp.min(sol.u), rps_max=jnp.max(sol.u),
         gap=jnp.max(jnp.abs(resim.x_at_grid - sol.x)), resim_ok=resim.ok,
     )
-    D_v = p.get("D_v", 0.0)
+    D_v = p["D_v"] - p["plan_margin"] if "D_v" in p else 0.0
     ok = (sol.status == 0)
     ok &= jnp.all(pos_err <= POSITION_TOL_M) & jnp.all(head_err <= HEADING_TOL_DEG)
     ok &= (m["clearance_grid"] >= 0) & (m["clearance_resim"] >= 0)

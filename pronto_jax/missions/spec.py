@@ -127,7 +127,14 @@ class Tuning:
     2(1 − cos(ψ(T) − ψ_goal)); energy_weight: on the electrical power in kW (the
     running cost is then in kJ); time_energy_weight: the same weight during a
     minimum-time search (small: it only regularises); regulator weights of the
-    projection: Q_r per state (x, y, ψ, u_r, v_r, r), R_r per input.
+    projection: Q_r per state (x, y, ψ, u_r, v_r, r), R_r per input;
+    plan_margin: metres added to every obstacle circle and to the vehicle
+    distance in the *optimisation* (the checks use the true distances), so that
+    a plan hugging an active constraint on the grid also clears it between grid
+    points and under the feedback law.  Barrier continuation: ε and δ from
+    ``*_start`` to ``*_end`` over ``barrier_stages`` stages (δ small enough at
+    the end that the barrier's quadratic extension cannot buy a shortcut through
+    an obstacle).
     """
 
     terminal_position: float = 100.0
@@ -139,9 +146,10 @@ class Tuning:
     eps_start: float = 1.0
     eps_end: float = 1e-3
     delta_start: float = 0.5
-    delta_end: float = 1e-2
+    delta_end: float = 1e-4
     barrier_stages: int = 4
     max_iter: int = 150
+    plan_margin: float = 0.02
 
 
 @dataclasses.dataclass(frozen=True)
@@ -221,8 +229,6 @@ class Mission:
                         raise ValueError(
                             f"vehicle {i} {what}: ({pose[0]:g}, {pose[1]:g}) is inside obstacle {j} "
                             f"(centre {o.center}, radius + safety {o.clearance_radius:g} m)")
-            for j, w in enumerate(self.waypoints):
-                pass
         for j, w in enumerate(self.waypoints):
             for k, o in enumerate(self.obstacles):
                 if math.hypot(w.position[0] - o.center[0], w.position[1] - o.center[1]) < o.clearance_radius:

@@ -1,0 +1,103 @@
+"""The four reference scenarios (shared/SCENARIOS.md; thesis of Gonçalves, Pascoal, Aguiar).
+
+Each function returns a :class:`pronto_jax.missions.Mission`; solve it with
+:func:`pronto_jax.missions.solve_mission` (or ``run(name)``).  Numbers the thesis
+does not give are ours and fixed here so that results compare across versions.
+"""
+from __future__ import annotations
+
+import functools
+import math
+
+from .currents import Current
+from .missions.spec import Formation, Mission, Obstacle, Vehicle, Waypoint
+
+PI = math.pi
+#: Ratio of the thesis's Example 3 energy and time horizons (65.5 s / 56 s).
+EXAMPLE3_ENERGY_RATIO = 65.5 / 56.0
+
+
+def _objective(objective):
+    if objective not in ("energy", "time"):
+        raise ValueError(f"objective: expected 'energy' or 'time', got {objective!r}")
+    return objective
+
+
+def example1(objective: str = "time", T: float = 33.0, N: int = 500) -> Mission:
+    """One vehicle in the shear current V_c = (−0.8 tanh y, 0): (40, 0, π) to (0, 0, π).
+
+    Minimum time expected in [20.5, 21.7] s (IPOPT, hard terminal constraints: 21.0 s);
+    minimum energy at T = 33 s (and 43 s); the paths climb to positive y.
+    """
+    return Mission(vehicles=(Vehicle((40.0, 0.0, PI), (0.0, 0.0, PI), name="medusa"),),
+                   objective=_objective(objective), T=T, T_bounds=(16.0, 30.0), N=N,
+                   current=Current.shear_tanh(-0.8), name="example1")
+
+
+def example2(objective: str = "energy", T: float = 35.0, N: int = 500) -> Mission:
+    """Example 1 with an obstacle at (20, 2.5), radius 1 m, safety 0.5 m; minimum energy at 35 s."""
+    return Mission(vehicles=(Vehicle((40.0, 0.0, PI), (0.0, 0.0, PI), name="medusa"),),
+                   objective=_objective(objective), T=T, T_bounds=(16.0, 30.0), N=N,
+                   current=Current.shear_tanh(-0.8),
+                   obstacles=(Obstacle((20.0, 2.5), 1.0, 0.5),), name="example2")
+
+
+def example3(objective: str = "time", T: float | None = None, N: int = 400) -> Mission:
+    """Two vehicles swapping places head-on, D_v = 3 m, no current.
+
+    Minimum time in ``T_bounds``; minimum energy at ``T`` (default: the thesis's ratio
+    65.5/56 times the minimum time, found by a minimum-time solve).
+    """
+    objective = _objective(objective)
+    vehicles = (Vehicle((-40.0, 0.0, 0.0), (0.0, 0.0, 0.0), name="medusa1"),
+                Vehicle((0.0, 0.0, PI), (-40.0, 0.0, PI), name="medusa2"))
+    base = Mission(vehicles=vehicles, objective="time", T_bounds=(24.0, 44.0), N=N,
+                   vehicle_distance=3.0, name="example3")
+    if objective == "time":
+        return base
+    if T is None:
+        T = EXAMPLE3_ENERGY_RATIO * example3_minimum_time(N)
+    return base.replace(objective="energy", T=T)
+
+
+@functools.lru_cache(maxsize=None)
+def example3_minimum_time(N: int = 400) -> float:
+    """Minimum time of Example 3 (s), computed once per process."""
+    from .missions.plan import solve_time
+    res = solve_time(example3("time", N=N))
+    if not res.valid:
+        raise RuntimeError(f"example3: the minimum-time search found no valid plan ({res.message})")
+    return res.T
+
+
+def example4(objective: str = "time", T: float = 40.0, N: int = 300, formation_weight: float = 0.05) -> Mission:
+    """Three vehicles in formation around the square (0,0)→(40,0)→(40,40)→(0,40)→(0,0).
+
+    Leader (vehicle 1) way-points with the heading along each leg; followers at
+    (x_b, y_b) = (12, 6) and (0, 12) m in the leader's body frame (thesis eq. 37);
+    D_v = 3 m; minimum time per leg (``T_bounds``), each leg warm-started from the last.
+    """
+    offsets = ((0.0, 0.0), (12.0, 6.0), (0.0, 12.0))
+    vehicles = (Vehicle((0.0, 0.0, 0.0), (0.0, 0.0, -PI / 2), name="leader"),
+                Vehicle((12.0, 6.0, 0.0), (0.0, 0.0, -PI / 2), name="follower1"),
+                Vehicle((0.0, 12.0, 0.0), (0.0, 0.0, -PI / 2), name="follower2"))
+    waypoints = (Waypoint((40.0, 0.0), 0.0), Waypoint((40.0, 40.0), PI / 2),
+                 Waypoint((0.0, 40.0), PI), Waypoint((0.0, 0.0), 3 * PI / 2))
+    return Mission(vehicles=vehicles, objective=_objective(objective), T=T, T_bounds=(24.0, 70.0), N=N,
+                   vehicle_distance=3.0, formation=Formation(0, offsets, formation_weight),
+                   waypoints=waypoints, name="example4")
+
+
+SCENARIOS = {
+    "example1": (example1, "one vehicle, shear current V_c = (-0.8 tanh y, 0): minimum time and energy"),
+    "example2": (example2, "Example 1 with an obstacle at (20, 2.5), D_obs = 1.5 m: minimum energy at 35 s"),
+    "example3": (example3, "two vehicles swapping places head-on, D_v = 3 m: minimum time and energy"),
+    "example4": (example4, "three vehicles in formation around a 40 m square: way-points, minimum time per leg"),
+}
+
+
+def get(name: str, **kwargs) -> Mission:
+    """The scenario ``name`` (``example1`` … ``example4``) as a Mission."""
+    if name not in SCENARIOS:
+        raise ValueError(f"scenario: unknown name {name!r}; expected one of {', '.join(SCENARIOS)}")
+    return SCENARIOS[name][0](**kwargs)

@@ -1,0 +1,88 @@
+"""Way-point missions: a chain of sub-problems, each warm-started from the end of the last.
+
+The leader (or the single vehicle) flies to each way-point in turn; with a
+formation, the followers' goals at the end of a leg are their places around the
+leader's way-point pose (thesis eq. 37).  Each leg starts from the full final
+state of the previous one (velocities included) and is solved as the mission's
+objective says: minimum time within ``T_bounds`` per leg, or minimum energy at
+``T`` per leg.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from . import build, plan
+from .spec import Mission
+
+
+def leg_goals(mission: Mission, waypoint) -> np.ndarray:
+    """Goals ``(V, 3)`` at a way-point: the leader's pose, the followers' formation places."""
+    V = mission.n_vehicles
+    leader = mission.formation.leader if mission.formation is not None else 0
+    goals = np.array([v.goal for v in mission.vehicles], dtype=float)
+    xw, yw = waypoint.position
+    psi = waypoint.heading
+    goals[leader] = (xw, yw, psi)
+    if mission.formation is not None:
+        for i, (xb, yb) in enumerate(mission.formation.offsets):
+            if i == leader:
+                continue
+            goals[i] = (xw + np.cos(psi) * xb - np.sin(psi) * yb, yw + np.sin(psi) * xb + np.cos(psi) * yb, psi)
+    elif V > 1:
+        raise ValueError("waypoints: a mission of several vehicles needs a formation to place the followers")
+    return goals
+
+
+def solve_waypoints(mission: Mission, progress=None) -> plan.MissionResult:
+    """Fly the way-points leg by leg; returns the whole mission with ``legs`` filled in."""
+    if not mission.waypoints:
+        raise ValueError("waypoints: the mission has none")
+    x0 = build.initial_state(mission)
+    legs = []
+    for k, wp in enumerate(mission.waypoints):
+        goals = leg_goals(mission, wp)
+        if mission.objective == "time":
+            res = plan.solve_time(mission, x0=x0, goals=goals)
+        else:
+            res = plan.solve_energy(mission, x0=x0, goals=goals)
+        legs.append(res)
+        if progress is not None:
+            progress(k + 1, len(mission.waypoints), res)
+        x0 = np.asarray(res.solution.x[-1])
+    return combine_legs(mission, legs)
+
+
+def combine_legs(mission: Mission, legs) -> plan.MissionResult:
+    """One result for the whole chain: times offset, trajectories joined, figures summed."""
+    offsets = np.concatenate([[0.0], np.cumsum([leg.T for leg in legs])[:-1]])
+    t = np.concatenate([legs[0].t] + [leg.t[1:] + off for leg, off in zip(legs[1:], offsets[1:])])
+    x = np.concatenate([legs[0].x] + [leg.x[:, 1:] for leg in legs[1:]], axis=1)
+    u = np.concatenate([leg.u for leg in legs], axis=1)
+    rt = np.concatenate([legs[0].resim_t] + [leg.resim_t[1:] + off for leg, off in zip(legs[1:], offsets[1:])])
+    rx = np.concatenate([legs[0].resim_x] + [leg.resim_x[:, 1:] for leg in legs[1:]], axis=1)
+
+    def worst(name):
+        vals = [getattr(leg, name) for leg in legs if getattr(leg, name) is not None]
+        return min(vals) if vals else None
+
+    last = legs[-1]
+    valid = all(leg.valid for leg in legs)
+    bad = [f"leg {i + 1}: {leg.message}" for i, leg in enumerate(legs) if not leg.valid]
+    return dataclasses.replace(
+        last, mission=mission, T=float(sum(leg.T for leg in legs)), t=t, x=x, u=u, resim_t=rt, resim_x=rx,
+        valid=valid, converged=all(leg.converged for leg in legs),
+        status=last.status if valid else next(leg.status for leg in legs if not leg.valid),
+        iterations=int(sum(leg.iterations for leg in legs)),
+        energy_wh=np.sum([leg.energy_wh for leg in legs], axis=0),
+        min_obstacle_clearance_m=worst("min_obstacle_clearance_m"),
+        min_obstacle_clearance_resim_m=worst("min_obstacle_clearance_resim_m"),
+        min_vehicle_separation_m=worst("min_vehicle_separation_m"),
+        min_vehicle_separation_resim_m=worst("min_vehicle_separation_resim_m"),
+        rps_min=min(leg.rps_min for leg in legs), rps_max=max(leg.rps_max for leg in legs),
+        discretisation_gap=max(leg.discretisation_gap for leg in legs),
+        compile_seconds=sum(leg.compile_seconds for leg in legs if np.isfinite(leg.compile_seconds)),
+        solve_seconds=sum(leg.solve_seconds for leg in legs if np.isfinite(leg.solve_seconds)),
+        legs=list(legs), searched_T=None, searched_valid=None,
+        message="valid plan" if valid else "not valid: " + "; ".join(bad))
