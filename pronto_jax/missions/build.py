@@ -168,13 +168,15 @@ def build_problem(mission: Mission, T=None, *, x0=None, objective=None, goals=No
                    constraints=c, n_inputs=NU * mission.n_vehicles, hockey_stick=hockey)
 
 
-def options(mission: Mission) -> Options:
+def options(mission: Mission, *, search: bool = False) -> Options:
+    """Solver options of the mission (``search``: the capped iterations of a T search)."""
     tun = mission.tuning
     V = mission.n_vehicles
     q = tuple(float(v) for v in tun.Q_r) * V  # tuples: Options stays hashable (a jit static argument)
     return Options(Q_r=q, R_r=tun.R_r, P_r1=q,
                    eps_start=tun.eps_start, eps_end=tun.eps_end, delta_start=tun.delta_start,
-                   delta_end=tun.delta_end, barrier_stages=tun.barrier_stages, max_iter=tun.max_iter)
+                   delta_end=tun.delta_end, barrier_stages=tun.barrier_stages,
+                   max_iter=tun.search_max_iter if search else tun.max_iter)
 
 
 # -- initial guesses ---------------------------------------------------------------------------

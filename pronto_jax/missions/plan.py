@@ -257,7 +257,7 @@ def solve_energy(mission: Mission, T: Optional[float] = None, *, x0=None, goals=
     return _result(mission, objective, T, sol, resim, mt, timing=(t1 - t0, t2 - t1))
 
 
-def search_T(mission: Mission, Ts, *, x0=None, goals=None, objective="time"):
+def search_T(mission: Mission, Ts, *, x0=None, goals=None, objective="time", search=True):
     """Solve and verify the mission at every final time in ``Ts`` in one batched call.
 
     Returns ``(solutions, resims, metrics)`` batched along the first axis.
@@ -268,17 +268,20 @@ def search_T(mission: Mission, Ts, *, x0=None, goals=None, objective="time"):
     st = build.structure_of(mission)
     prob = build.build_problem(mission, float(Ts[0]), x0=x0, objective=objective, goals=goals)
     gx, gu = jax.vmap(lambda T: build.guess(mission, T, x0=x0, goals=goals))(Ts)
-    opts = build.options(mission)
+    opts = build.options(mission, search=search)
     return _batch(prob, Ts, gx, gu, structure=st, options=opts)
 
 
-def solve_time(mission: Mission, *, T_bounds=None, batch: int = 16, x0=None, goals=None) -> MissionResult:
+def solve_time(mission: Mission, *, T_bounds=None, batch: int = 12, x0=None, goals=None) -> MissionResult:
     """Minimum time: the smallest valid T in ``T_bounds`` (default ``mission.T_bounds``).
 
     One batched solve over ``batch`` values of T spanning the bounds, then a
     second batch refining inside the bracket ``(last invalid, first valid]``;
-    resolution ``(hi − lo) / (batch − 1)²``.  Reports the plan at the smallest valid T.
+    resolution ``(hi − lo) / ((batch − 1) batch)``.  Both batches share one
+    compiled program.  Reports the plan at the smallest valid T.
     """
+    if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 2:
+        raise ValueError(f"batch: expected an integer >= 2, got {batch!r}")
     lo, hi = mission.T_bounds if T_bounds is None else T_bounds
     t0 = time.perf_counter()
     Ts1 = np.linspace(lo, hi, batch)
@@ -294,7 +297,7 @@ def solve_time(mission: Mission, *, T_bounds=None, batch: int = 16, x0=None, goa
         return res
     i = int(np.argmax(valid1))
     if i > 0:
-        Ts2 = np.linspace(Ts1[i - 1], Ts1[i], batch + 1)[1:]
+        Ts2 = np.linspace(Ts1[i - 1], Ts1[i], batch + 1)[1:]  # (bracket], same batch size
         sols2, resims2, mts2 = search_T(mission, Ts2, x0=x0, goals=goals)
         valid2 = np.asarray(mts2["valid"])
         searched_T.append(Ts2), searched_valid.append(valid2)
@@ -316,7 +319,7 @@ def solve_time(mission: Mission, *, T_bounds=None, batch: int = 16, x0=None, goa
 
 def tradeoff(mission: Mission, Ts) -> dict:
     """Energy-time trade-off: minimum energy at each T in ``Ts`` (one batched call)."""
-    sols, resims, mts = search_T(mission, Ts, objective="energy")
+    sols, resims, mts = search_T(mission, Ts, objective="energy", search=False)
     return dict(T=np.asarray(Ts, dtype=float), energy_wh=np.asarray(jnp.sum(mts["energy_wh"], axis=1)),
                 valid=np.asarray(mts["valid"]), status=[STATUS_NAMES[int(s)] for s in np.asarray(sols.status)])
 

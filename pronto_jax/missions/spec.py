@@ -134,7 +134,9 @@ class Tuning:
     points and under the feedback law.  Barrier continuation: ε and δ from
     ``*_start`` to ``*_end`` over ``barrier_stages`` stages (δ small enough at
     the end that the barrier's quadratic extension cannot buy a shortcut through
-    an obstacle).
+    an obstacle).  search_max_iter caps the iterations of each solve inside a
+    batched minimum-time search (a T too short never converges; under ``vmap``
+    the batch runs as long as its slowest member).
     """
 
     terminal_position: float = 100.0
@@ -149,6 +151,7 @@ class Tuning:
     delta_end: float = 1e-4
     barrier_stages: int = 4
     max_iter: int = 150
+    search_max_iter: int = 60
     plan_margin: float = 0.02
 
 

@@ -1,0 +1,98 @@
+"""The four reference scenarios: what a user expects to see (shared/SCENARIOS.md)."""
+import numpy as np
+import pytest
+
+from pronto_jax import examples
+from pronto_jax.missions import plan, solve_energy, solve_time, tradeoff
+from pronto_jax.vehicles import medusa
+
+
+def assert_rps_within_limits(res):
+    assert res.rps_min >= 1.0 - 1e-9 and res.rps_max <= 75.0 + 1e-9
+
+
+@pytest.fixture(scope="module")
+def ex1_time():
+    before = plan.TRACE_COUNT["batch"]
+    res = solve_time(examples.example1("time"))
+    return res, plan.TRACE_COUNT["batch"] - before
+
+
+@pytest.fixture(scope="module")
+def ex1_energy():
+    return solve_energy(examples.example1("energy", T=33.0))
+
+
+def test_example1_minimum_time(ex1_time):
+    res, traces = ex1_time
+    assert res.valid, res.message
+    # IPOPT with hard terminal constraints: 21.0 s; a plan may stop 0.5 m short
+    assert 20.5 <= res.T <= 21.7
+    assert res.x[0, :, medusa.IY].max() > 0.5  # climbs to ride the favourable current
+    assert_rps_within_limits(res)
+    # the T just below the answer was searched and found not valid (a real bracket)
+    Ts, ok = res.searched_T, res.searched_valid
+    assert not ok[(Ts < res.T - 1e-9) & (Ts > res.T - 0.3)].any()
+    # both batches (coarse and refinement) ran in ONE compiled program: at most one trace
+    assert traces <= 1
+
+
+def test_example1_minimum_energy_and_tradeoff(ex1_energy, ex1_time):
+    res = ex1_energy
+    assert res.valid, res.message
+    assert res.x[0, :, medusa.IY].max() > 0.5
+    assert_rps_within_limits(res)
+    # the energy-optimal path makes a wider, gentler curve than the time-optimal one
+    assert res.x[0, :, medusa.IY].max() > ex1_time[0].x[0, :, medusa.IY].max()
+    # energy from the summary equals the trapezoid-free ZOH sum of the power polynomials
+    h = res.t[1] - res.t[0]
+    p = medusa.MedusaParams()
+    n = res.u[0]
+    i_ps = np.polyval(p.I_ps_coeffs, n[:, 0])
+    i_sb = np.polyval(p.I_sb_coeffs, n[:, 1])
+    P = (p.R_a * i_ps + p.K_e * 2 * np.pi * n[:, 0]) * i_ps + (p.R_a * i_sb + p.K_e * 2 * np.pi * n[:, 1]) * i_sb
+    assert abs(h * P.sum() / 3600 - res.total_energy_wh) <= 1e-9 * res.total_energy_wh
+    curve = tradeoff(examples.example1("energy"), np.array([23.0, 28.0, 33.0, 38.0, 43.0]))
+    assert curve["valid"].all(), curve
+    assert np.all(np.diff(curve["energy_wh"]) < 0), curve  # energy falls as T grows
+    assert abs(curve["energy_wh"][2] - res.total_energy_wh) <= 1e-6 * res.total_energy_wh
+
+
+def test_example2_goes_round_the_obstacle(ex1_energy):
+    res = solve_energy(examples.example2())
+    assert res.valid, res.message
+    assert res.min_obstacle_clearance_m >= 0 and res.min_obstacle_clearance_resim_m >= 0
+    # it passes close to the obstacle (it stands across the Example 1 path)
+    assert res.min_obstacle_clearance_m < 0.5
+    ex1_35 = solve_energy(examples.example1("energy", T=35.0))
+    assert ex1_35.valid
+    assert res.total_energy_wh > ex1_35.total_energy_wh
+    assert_rps_within_limits(res)
+
+
+@pytest.fixture(scope="module")
+def ex3_time():
+    return solve_time(examples.example3("time"))
+
+
+def test_example3_vehicles_give_way(ex3_time):
+    res = ex3_time
+    assert res.valid, res.message
+    assert res.min_vehicle_separation_m >= 3.0 and res.min_vehicle_separation_resim_m >= 3.0
+    assert np.all(res.terminal_position_error_m <= 0.5)
+    # the symmetric guess was broken: each vehicle bent off to its own starboard side
+    assert res.x[0, :, medusa.IY].max() > 1.0 and res.x[1, :, medusa.IY].min() < -1.0
+    energy = solve_energy(examples.example3("energy", T=examples.EXAMPLE3_ENERGY_RATIO * res.T))
+    assert energy.valid, energy.message
+    assert energy.min_vehicle_separation_m >= 3.0 and energy.min_vehicle_separation_resim_m >= 3.0
+    assert energy.total_energy_wh < res.total_energy_wh
+    assert_rps_within_limits(energy)
+
+
+@pytest.mark.slow
+def test_example4_formation_square():
+    res = plan.solve_mission(examples.example4())
+    assert len(res.legs) == 4
+    assert res.valid, res.message
+    assert res.min_vehicle_separation_m >= 3.0 and res.min_vehicle_separation_resim_m >= 3.0
+    assert abs(res.T - sum(leg.T for leg in res.legs)) < 1e-9
