@@ -91,26 +91,29 @@ def descent_direction(A, B, W, WN, hlx, hlu, mx, hQr, hRr, Pr1, Wl=None):
     """
     n = A.shape[-1]
     N, m = B.shape[0], B.shape[-1]
+    Wl = jnp.zeros_like(W) if Wl is None else Wl
+    first = jnp.zeros_like(W).at[:, :n, :n].set(hQr).at[:, n:, n:].set(hRr)
+
+    def weights(tier):
+        # one LQ solver in the compiled program, its weights picked by the tier
+        Wt = jnp.where(tier == NEWTON, W, jnp.where(tier == GAUSS_NEWTON, Wl + first, first))
+        WNt = jnp.where(tier == NEWTON, WN, jnp.where(tier == GAUSS_NEWTON, WN + Pr1, Pr1))
+        return Wt[:, :n, :n], Wt[:, :n, n:], Wt[:, n:, n:], WNt
+
+    def attempt(tier):
+        Q, S, R, PN = weights(tier)
+        return lq_direction(A, B, Q, S, R, hlx, hlu, mx, PN)
 
     def usable(d):
         return d.ok & (d.slope < 0) & jnp.isfinite(d.slope)
 
-    def split(Wt):
-        return Wt[:, :n, :n], Wt[:, :n, n:], Wt[:, n:, n:]
+    def cond(state):
+        tier, d = state
+        return (~usable(d)) & (tier < FIRST_ORDER)
 
-    newton = lq_direction(A, B, *split(W), hlx, hlu, mx, WN)
+    def body(state):
+        tier, _ = state
+        return tier + 1, attempt(tier + 1)
 
-    def first_order():
-        Q = jnp.broadcast_to(hQr, (N, n, n))
-        R = jnp.broadcast_to(hRr, (N, m, m))
-        S = jnp.zeros((N, n, m), A.dtype)
-        return lq_direction(A, B, Q, S, R, hlx, hlu, mx, Pr1), jnp.array(FIRST_ORDER)
-
-    def gauss_newton():
-        if Wl is None:
-            return first_order()
-        Q, S, R = split(Wl)
-        gn = lq_direction(A, B, Q + hQr, S, R + hRr, hlx, hlu, mx, WN + Pr1)
-        return jax.lax.cond(usable(gn), lambda: (gn, jnp.array(GAUSS_NEWTON)), first_order)
-
-    return jax.lax.cond(usable(newton), lambda: (newton, jnp.array(NEWTON)), gauss_newton)
+    tier, direction = jax.lax.while_loop(cond, body, (jnp.array(NEWTON), attempt(jnp.array(NEWTON))))
+    return direction, tier

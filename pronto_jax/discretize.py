@@ -107,25 +107,19 @@ def rk_step(f, x, u, t, h, params, tab: Tableau):
     """One explicit Runge-Kutta step with the input held: ``x + h Σ_i b_i k_i``.
 
     ``k_i = f(x + h Σ_j a_ij k_j, u, t + c_i h, params)``.  ``x: (n,)``, ``u: (m,)``.
-    The stages run in a ``lax.scan`` so that ``f`` (and each of its derivatives)
-    appears once in the compiled program rather than once per stage: this cuts
-    the compile time of the solve several times over.
+    Zero tableau entries are skipped.  (Derivatives of the step are taken stage
+    by stage in :func:`rk_linearize` and :func:`rk_weighted_hessian`, never by
+    differentiating this composition.)
     """
-    s = len(tab.b)
-    if s == 1:
-        return x + h * float(tab.b[0]) * f(x, u, t, params)
-    a = jnp.asarray(tab.a, dtype=x.dtype)
-    c = jnp.asarray(tab.c, dtype=x.dtype)
-
-    def stage(ks, inp):
-        i, a_i, c_i = inp
-        xi = x + h * (a_i @ ks)
-        ki = f(xi, u, t + c_i * h, params)
-        return ks.at[i].set(ki), None
-
-    ks0 = jnp.zeros((s,) + x.shape, dtype=jnp.result_type(x, h))
-    ks, _ = jax.lax.scan(stage, ks0, (jnp.arange(s), a, c))
-    return x + h * (jnp.asarray(tab.b, dtype=x.dtype) @ ks)
+    ks = []
+    for i in range(len(tab.b)):
+        xi = x
+        for j in range(i):
+            if tab.a[i, j] != 0.0:
+                xi = xi + (h * tab.a[i, j]) * ks[j]
+        ks.append(f(xi, u, t + tab.c[i] * h, params))
+    incr = sum(float(tab.b[i]) * ks[i] for i in range(len(ks)) if tab.b[i] != 0.0)
+    return x + h * incr
 
 
 def grid(T, N: int):
