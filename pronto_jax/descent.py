@@ -72,48 +72,65 @@ def lq_direction(A, B, Q, S, R, hlx, hlu, mx, PN) -> Direction:
     return Direction(z, v, slope, ok)
 
 
-NEWTON, GAUSS_NEWTON, FIRST_ORDER = 0, 1, 2
-DIRECTION_NAMES = ("newton", "gauss_newton", "first_order")
+NEWTON, REGULARIZED, GAUSS_NEWTON, FIRST_ORDER = 0, 1, 2, 3
+DIRECTION_NAMES = ("newton", "regularized_newton", "gauss_newton", "first_order")
+#: Levenberg-Marquardt shifts tried per iteration: mu, 10 mu, 100 mu, 1000 mu.
+SHIFT_TRIES = 4
+SHIFT_MIN, SHIFT_MAX = 1e-6, 1e6
 
 
-def descent_direction(A, B, W, WN, hlx, hlu, mx, hQr, hRr, Pr1, Wl=None):
-    """The best available descent direction, in three tiers.
+def descent_direction(A, B, W, WN, hlx, hlu, mx, hQr, hRr, Pr1, Wl=None, mu=1e-2):
+    """The best available descent direction, in four tiers.
 
     1. Newton: the second-order weights ``W (N, n+m, n+m)``, ``WN (n, n)``.
-    2. Where some ``Quu`` is not positive definite: Gauss-Newton weights, the
-       Hessian ``Wl`` of ``h l`` alone (no costate term, barrier curvature kept)
-       plus the regulator weights ``h Q_r, h R_r`` (a Levenberg-Marquardt shift);
-       it keeps the scaling of the cost, where the plain first-order metric can
-       crawl with tiny steps.
-    3. First order: ``diag(h Q_r, h R_r)``, ``P_r1``; always a descent direction.
+    2. Where some ``Quu`` is not positive definite: regularised Newton
+       ``W + μ diag(h Q_r, h R_r)``, ``WN + μ P_r1`` (Levenberg-Marquardt), with
+       ``μ`` tried at ``mu, 10 mu, 100 mu, 1000 mu``; ``mu`` is carried between
+       iterations by the solver (shrunk after a success), so the shift adapts.
+    3. Gauss-Newton: the Hessian ``Wl`` of ``h l`` alone (no costate term,
+       barrier curvature kept) plus the regulator weights.
+    4. First order: ``diag(h Q_r, h R_r)``, ``P_r1``; always a descent direction.
 
-    Returns ``(Direction, kind)`` with ``kind`` one of NEWTON, GAUSS_NEWTON, FIRST_ORDER.
+    Returns ``(Direction, kind, mu_used)``, ``kind`` one of NEWTON, REGULARIZED,
+    GAUSS_NEWTON, FIRST_ORDER.
     """
     n = A.shape[-1]
-    N, m = B.shape[0], B.shape[-1]
     Wl = jnp.zeros_like(W) if Wl is None else Wl
     first = jnp.zeros_like(W).at[:, :n, :n].set(hQr).at[:, n:, n:].set(hRr)
+    mu = jnp.clip(jnp.asarray(mu, W.dtype), SHIFT_MIN, SHIFT_MAX)
 
-    def weights(tier):
-        # one LQ solver in the compiled program, its weights picked by the tier
-        Wt = jnp.where(tier == NEWTON, W, jnp.where(tier == GAUSS_NEWTON, Wl + first, first))
-        WNt = jnp.where(tier == NEWTON, WN, jnp.where(tier == GAUSS_NEWTON, WN + Pr1, Pr1))
-        return Wt[:, :n, :n], Wt[:, :n, n:], Wt[:, n:, n:], WNt
+    def plan(attempt):
+        """(kind, shift) of attempt 0 … SHIFT_TRIES + 2."""
+        kind = jnp.where(attempt == 0, NEWTON,
+                         jnp.where(attempt <= SHIFT_TRIES, REGULARIZED,
+                                   jnp.where(attempt == SHIFT_TRIES + 1, GAUSS_NEWTON, FIRST_ORDER)))
+        shift = mu * 10.0 ** jnp.clip(attempt - 1, 0, SHIFT_TRIES - 1)
+        return kind, shift
 
-    def attempt(tier):
-        Q, S, R, PN = weights(tier)
-        return lq_direction(A, B, Q, S, R, hlx, hlu, mx, PN)
+    def solve_lq(attempt):
+        # one LQ solver in the compiled program, its weights picked by the attempt
+        kind, shift = plan(attempt)
+        Wt = jnp.where(kind == NEWTON, W,
+                       jnp.where(kind == REGULARIZED, W + shift * first,
+                                 jnp.where(kind == GAUSS_NEWTON, Wl + first, first)))
+        WNt = jnp.where(kind == NEWTON, WN,
+                        jnp.where(kind == REGULARIZED, WN + shift * Pr1,
+                                  jnp.where(kind == GAUSS_NEWTON, WN + Pr1, Pr1)))
+        return lq_direction(A, B, Wt[:, :n, :n], Wt[:, :n, n:], Wt[:, n:, n:], hlx, hlu, mx, WNt)
 
     def usable(d):
         return d.ok & (d.slope < 0) & jnp.isfinite(d.slope)
 
+    last = SHIFT_TRIES + 2
+
     def cond(state):
-        tier, d = state
-        return (~usable(d)) & (tier < FIRST_ORDER)
+        attempt, d = state
+        return (~usable(d)) & (attempt < last)
 
     def body(state):
-        tier, _ = state
-        return tier + 1, attempt(tier + 1)
+        attempt, _ = state
+        return attempt + 1, solve_lq(attempt + 1)
 
-    tier, direction = jax.lax.while_loop(cond, body, (jnp.array(NEWTON), attempt(jnp.array(NEWTON))))
-    return direction, tier
+    attempt, direction = jax.lax.while_loop(cond, body, (jnp.array(0), solve_lq(jnp.array(0))))
+    kind, shift = plan(attempt)
+    return direction, kind, shift

@@ -32,7 +32,7 @@ class History:
     decrement: jax.Array  # −Dh·ζ/2
     step: jax.Array  # accepted γ (0 when the iteration changed the barrier stage or failed)
     second_order: jax.Array  # bool: Newton direction used
-    direction: jax.Array  # 0 Newton, 1 Gauss-Newton, 2 first order (descent.DIRECTION_NAMES); -1 unused
+    direction: jax.Array  # 0 Newton, 1 regularised Newton, 2 Gauss-Newton, 3 first order (descent.DIRECTION_NAMES); -1 unused
     eps: jax.Array  # barrier weight in force
 
 

@@ -23,7 +23,7 @@ import numpy as np
 
 from . import discretize
 from .barrier import barrier, hockey_stick
-from .descent import NEWTON, descent_direction
+from .descent import NEWTON, REGULARIZED, descent_direction
 from .linesearch import armijo
 from .options import Options
 from .problem import Problem
@@ -120,10 +120,10 @@ def _forward_fill(x, threshold):
     return out
 
 
-def newton_step_data(d: Discretization, x, u, eps, delta, Qr, Rr, Pr1):
+def newton_step_data(d: Discretization, x, u, eps, delta, Qr, Rr, Pr1, mu=1e-2):
     """Everything one iteration needs at the trajectory ``(x, u)``.
 
-    Returns ``(K, direction, used_second_order)``.
+    Returns ``(K, direction, kind, mu_used)`` (see :func:`descent.descent_direction`).
     """
     n = x.shape[-1]
     t, h = d.t, d.h
@@ -142,8 +142,8 @@ def newton_step_data(d: Discretization, x, u, eps, delta, Qr, Rr, Pr1):
     Wl = jax.vmap(jax.hessian(running_h))(xu, t[:-1])
     W = Wl + jax.vmap(d.weighted_hessian)(stages, u, t[:-1], q_next)
     WN = jax.hessian(d.terminal)(x[-1])
-    direction, kind = descent_direction(A, B, W, WN, hlx, hlu, mx, hQr, hRr, Pr1, Wl)
-    return K, direction, kind
+    direction, kind, mu_used = descent_direction(A, B, W, WN, hlx, hlu, mx, hQr, hRr, Pr1, Wl, mu)
+    return K, direction, kind, mu_used
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
@@ -168,7 +168,7 @@ def _pronto(problem: Problem, alpha, mu, data, cfg: _Config) -> Solution:
 
     nan = jnp.full((cfg.max_iter,), jnp.nan)
     state = dict(
-        x=x, u=u, J=J, it=jnp.array(0), stage=jnp.array(0),
+        x=x, u=u, J=J, it=jnp.array(0), stage=jnp.array(0), mu=jnp.array(1e-2),
         status=jnp.where(bad0, DIVERGED, MAX_ITERATIONS), done=bad0,
         h_cost=nan, h_dec=nan, h_step=nan, h_second=jnp.zeros((cfg.max_iter,), bool), h_eps=nan,
         h_dir=jnp.full((cfg.max_iter,), -1),
@@ -177,7 +177,9 @@ def _pronto(problem: Problem, alpha, mu, data, cfg: _Config) -> Solution:
     def body(s):
         eps, delta = eps_s[s["stage"]], delta_s[s["stage"]]
         x, u, J = s["x"], s["u"], s["J"]
-        K, dirn, kind = newton_step_data(d, x, u, eps, delta, Qr, Rr, Pr1)
+        K, dirn, kind, mu_used = newton_step_data(d, x, u, eps, delta, Qr, Rr, Pr1, s["mu"])
+        # Levenberg-Marquardt shift for the next iteration: shrink after a success
+        mu_next = jnp.where(kind == REGULARIZED, mu_used / 10.0, jnp.maximum(s["mu"] / 10.0, 1e-6))
         decrement = -0.5 * dirn.slope
         finite = jnp.isfinite(dirn.slope) & jnp.all(jnp.isfinite(dirn.z)) & jnp.all(jnp.isfinite(dirn.v))
         is_last = s["stage"] == S - 1
@@ -214,7 +216,7 @@ def _pronto(problem: Problem, alpha, mu, data, cfg: _Config) -> Solution:
 
         i = s["it"]
         return dict(
-            x=ls.x, u=ls.u, J=J_next, it=it, stage=next_stage, status=status, done=done,
+            x=ls.x, u=ls.u, J=J_next, it=it, stage=next_stage, status=status, done=done, mu=mu_next,
             h_cost=s["h_cost"].at[i].set(J), h_dec=s["h_dec"].at[i].set(decrement),
             h_step=s["h_step"].at[i].set(ls.step), h_second=s["h_second"].at[i].set(kind == NEWTON),
             h_dir=s["h_dir"].at[i].set(kind),

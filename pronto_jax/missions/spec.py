@@ -151,7 +151,7 @@ class Tuning:
     delta_end: float = 1e-4
     barrier_stages: int = 4
     max_iter: int = 150
-    search_max_iter: int = 60
+    search_max_iter: int = 80
     plan_margin: float = 0.02
 
 
