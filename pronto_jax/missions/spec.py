@@ -154,6 +154,20 @@ class Tuning:
     search_max_iter: int = 80
     plan_margin: float = 0.02
 
+    def __post_init__(self):
+        for name in ("terminal_position", "terminal_heading", "energy_weight", "time_energy_weight",
+                     "R_r", "eps_start", "eps_end", "delta_start", "delta_end"):
+            _number(f"tuning {name}", getattr(self, name), positive=True)
+        _number("tuning plan_margin", self.plan_margin, nonnegative=True)
+        q = _vec("tuning Q_r", self.Q_r, 6)
+        if min(q) <= 0:
+            raise ValueError(f"tuning Q_r: expected 6 positive weights, got {self.Q_r!r}")
+        object.__setattr__(self, "Q_r", q)
+        for name in ("barrier_stages", "max_iter", "search_max_iter"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"tuning {name}: expected a positive integer, got {v!r}")
+
 
 @dataclasses.dataclass(frozen=True)
 class Mission:
@@ -221,6 +235,10 @@ class Mission:
             if len(self.formation.offsets) != len(vehicles):
                 raise ValueError(f"formation offsets: expected one per vehicle ({len(vehicles)}), "
                                  f"got {len(self.formation.offsets)}")
+        if self.waypoints and len(vehicles) > 1 and self.formation is None:
+            raise ValueError("waypoints: a mission of several vehicles needs a formation to place the followers")
+        if not isinstance(self.tuning, Tuning):
+            raise ValueError(f"tuning: expected a Tuning, got {type(self.tuning).__name__}")
         self._check_geometry()
 
     def _check_geometry(self):
