@@ -1,34 +1,60 @@
-"""The main job: solve a reference mission and plot it (``make run``)."""
+"""The reference mission (``make run``): Example 1 at minimum energy for T = 33 s, plotted.
+
+One Medusa crosses a shear current V_c = (−0.8 tanh y, 0) m/s from (40, 0, π) to
+(0, 0, π); the plan climbs to positive y to ride the current.  Prints a short
+summary and writes the figures, the trajectory (CSV) and ``summary.json`` to ``--out``.
+For every other mission use the ``pronto-jax`` command.
+"""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 
 
-def _demo(out):
-    import jax.numpy as jnp
+def run(out: str) -> int:
+    from . import examples, plot
+    from .cli import _write_json, full_summary, write_trajectory_csv
+    from .missions import plan
 
-    import pronto_jax as pj
-
-    def f(x, u, t, p):
-        return jnp.array([x[1], -jnp.sin(x[0]) - 0.1 * x[1] + u[0]])
-
-    prob = pj.Problem(f, lambda x, u, t, p: 0.1 * u @ u,
-                      lambda x, p: 50 * ((x[0] - jnp.pi) ** 2 + x[1] ** 2), [0.0, 0.0], 8.0, 200,
-                      constraints=lambda x, u, t, p: 1 - (u / 1.5) ** 2, n_inputs=1)
+    os.makedirs(out, exist_ok=True)
+    mission = examples.example1("energy", T=33.0)
+    print("Example 1: one Medusa in the shear current V_c = (-0.8 tanh y, 0) m/s,")
+    print(f"  (40, 0, pi) -> (0, 0, pi), minimum energy at T = {mission.T:g} s, N = {mission.N} steps")
+    print("  compiling and solving (about 20 s the first time; the XLA cache makes repeats fast) ...", flush=True)
     t0 = time.perf_counter()
-    sol = pj.solve(prob, jnp.full((200, 1), 0.1))
-    print(f"pendulum swing-up: {sol.status_name} in {int(sol.iterations)} iterations, "
-          f"cost {float(sol.cost):.6f}, {time.perf_counter() - t0:.1f} s")
+    res = plan.solve_energy(mission)
+    wall = time.perf_counter() - t0
+    print(f"  {res.status} in {res.iterations} iterations (compile {res.compile_seconds:.1f} s, "
+          f"solve {res.solve_seconds:.2f} s, {wall:.1f} s in all)")
+    print(f"  energy {res.total_energy_wh:.4f} Wh, terminal position error {res.terminal_position_error:.3g} m, "
+          f"highest point y = {res.x[0, :, 1].max():.2f} m")
+    print(f"  propeller speeds within [{res.rps_min:.1f}, {res.rps_max:.1f}] rps (limits 1 and 75 rps)")
+    print(f"  {res.message}")
+    files = plot.save_all(res, out)
+    files.append(write_trajectory_csv(os.path.join(out, "trajectory.csv"), res))
+    summary = os.path.join(out, "summary.json")
+    files.append(_write_json(summary, full_summary(res, target="example1", files=files + [summary])))
+    print("wrote:")
+    for f in files:
+        print(f"  {f}")
+    return 0 if res.valid else 1
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pronto_jax.main", description=__doc__)
+    ap = argparse.ArgumentParser(prog="python -m pronto_jax.main", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="out", help="output directory (default: out)")
     args = ap.parse_args(argv)
-    _demo(args.out)
-    return 0
+    try:
+        return run(args.out)
+    except KeyboardInterrupt:
+        print("\ninterrupted", file=sys.stderr)
+        return 130
+    except OSError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

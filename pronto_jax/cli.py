@@ -1,0 +1,464 @@
+"""``pronto-jax``: plan Medusa missions from a shell.
+
+    pronto-jax examples                                   the reference scenarios
+    pronto-jax solve example1 --objective energy --T 33   solve, write CSV/NPZ/JSON/PNGs
+    pronto-jax solve my_mission.toml --out out/mine      a mission file (docs/mission-files.md)
+    pronto-jax sweep example1 --T-range 22 44 --count 8   the energy-time trade-off
+
+Exit codes: 0 a valid plan, 1 solved but not valid, 2 bad input, 130 interrupted.
+Every output file is written to a temporary name in its folder and then renamed,
+so an interrupted run leaves no half-written files.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import os
+import sys
+import time
+
+PROG = "pronto-jax"
+
+
+class UsageError(ValueError):
+    """Bad input found by the command line itself (exit code 2)."""
+
+
+# -- output ------------------------------------------------------------------------------------
+class Reporter:
+    """Progress messages on stdout, unless quiet; warnings on stderr always."""
+
+    def __init__(self, quiet: bool):
+        self.quiet = quiet
+
+    def __call__(self, *args, **kw):
+        if not self.quiet:
+            print(*args, **kw, flush=True)
+
+    @staticmethod
+    def warn(msg):
+        print(f"{PROG}: {msg}", file=sys.stderr, flush=True)
+
+
+def _json_ready(obj):
+    """NaN and ±inf become None (JSON has no NaN); numpy scalars and arrays become Python."""
+    import numpy as np
+
+    if isinstance(obj, dict):
+        return {str(k): _json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_ready(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _json_ready(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def _write_text(path, text):
+    from .plot import atomic_path
+
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+    return os.fspath(path)
+
+
+def _write_json(path, data):
+    return _write_text(path, json.dumps(_json_ready(data), indent=2) + "\n")
+
+
+def _unit_tag(unit):
+    return unit.replace("/", "p")
+
+
+def trajectory_columns(mission):
+    """CSV column names: ``t_s``, then per vehicle ``v{i}_{state}_{unit}``, ``v{i}_{input}_{unit}``."""
+    from .vehicles import medusa
+
+    cols = ["t_s"]
+    for i in range(mission.n_vehicles):
+        cols += [f"v{i + 1}_{n}_{_unit_tag(u)}" for n, u in zip(medusa.STATE, medusa.STATE_UNITS)]
+        cols += [f"v{i + 1}_{n}_{_unit_tag(u)}" for n, u in zip(medusa.INPUT, medusa.INPUT_UNITS)]
+    return cols
+
+
+def trajectory_table(result):
+    """``(N+1, 1 + V·8)`` array matching :func:`trajectory_columns`; the inputs are held on
+    ``[t_k, t_{k+1})``, so the last row repeats the last interval's inputs."""
+    import numpy as np
+
+    V = result.x.shape[0]
+    u = np.concatenate([result.u, result.u[:, -1:]], axis=1)  # (V, N+1, 2)
+    parts = [np.asarray(result.t)[:, None]]
+    for i in range(V):
+        parts += [result.x[i], u[i]]
+    return np.concatenate(parts, axis=1)
+
+
+def write_trajectory_csv(path, result):
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(trajectory_columns(result.mission))
+    for row in trajectory_table(result):
+        w.writerow([repr(float(v)) for v in row])
+    return _write_text(path, buf.getvalue())
+
+
+def write_npz(path, result):
+    import numpy as np
+
+    from .plot import atomic_path, vehicle_names
+
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:  # a file object: numpy appends no ".npz" to the name
+            np.savez(fh, t=result.t, x=result.x, u=result.u, resim_t=result.resim_t, resim_x=result.resim_x,
+                     vehicles=np.array(vehicle_names(result.mission)))
+    return os.fspath(path)
+
+
+def full_summary(result, *, target, files=()):
+    """:meth:`MissionResult.summary` plus the search, the legs and what was written."""
+    s = dict(result.summary())
+    s.setdefault("T", float(result.T))
+    s["target"] = target
+    if result.searched_T is not None:
+        s["searched_T"] = [float(v) for v in result.searched_T]
+        s["searched_valid"] = [bool(v) for v in result.searched_valid]
+    if result.legs:
+        s["legs_detail"] = [dict(leg=k + 1, T=float(leg.T), energy_wh=leg.total_energy_wh, valid=bool(leg.valid),
+                                 status=leg.status, iterations=int(leg.iterations), message=leg.message)
+                            for k, leg in enumerate(result.legs)]
+    if files:
+        s["files"] = [os.path.basename(f) for f in files]
+    return s
+
+
+# -- progress ----------------------------------------------------------------------------------
+def iteration_table(sol) -> str:
+    """The solver's per-iteration history: iteration, cost, Newton decrement, step, ε."""
+    import numpy as np
+
+    it = int(np.asarray(sol.iterations))
+    h = sol.history
+    cols = [np.asarray(a)[:it] for a in (h.cost, h.decrement, h.step, h.eps)]
+    lines = [f"{'iter':>5} {'cost':>15} {'decrement':>11} {'step':>8} {'eps':>9}"]
+    for k in range(it):
+        c, d, g, e = (float(a[k]) for a in cols)
+        lines.append(f"{k + 1:>5} {c:>15.8g} {d:>11.3e} {g:>8.3g} {e:>9.2e}")
+    return "\n".join(lines)
+
+
+def _print_search(say, result):
+    if result.searched_T is None:
+        return
+    marks = ", ".join(f"{T:.3f}{'*' if ok else ''}" for T, ok in zip(result.searched_T, result.searched_valid))
+    say(f"searched T (s), * = valid plan: {marks}")
+
+
+# -- targets -----------------------------------------------------------------------------------
+def _scenario_names():
+    from . import examples
+
+    return list(examples.SCENARIOS)
+
+
+def load_target(target, *, objective=None, T=None, N=None, T_bounds=None, say=None):
+    """``(name, Mission)`` for a scenario name or a mission TOML file, with overrides applied."""
+    from . import examples
+
+    overrides = {k: v for k, v in dict(objective=objective, T=T, N=N, T_bounds=T_bounds).items() if v is not None}
+    if target in examples.SCENARIOS:
+        kw = {k: overrides[k] for k in ("objective", "T", "N") if k in overrides}
+        if target == "example3" and overrides.get("objective") == "energy" and T is None and say is not None:
+            say("example3: minimum energy at 65.5/56 × the minimum time; solving the minimum time first ...")
+        mission = examples.get(target, **kw)
+        name = target
+    else:
+        if not os.path.exists(target):
+            raise UsageError(f"{target!r} is neither a scenario ({', '.join(examples.SCENARIOS)}) "
+                             f"nor an existing mission file")
+        if os.path.isdir(target):
+            raise UsageError(f"{target!r} is a directory, not a mission file")
+        try:
+            from .missions.file import load_mission
+        except ImportError as err:
+            raise UsageError(f"cannot read mission files: pronto_jax.missions.file is not available ({err})") from None
+        mission = load_mission(target)
+        name = os.path.splitext(os.path.basename(target))[0]
+    if overrides:
+        mission = mission.replace(**overrides)
+    return name, mission
+
+
+def _prepare_dir(path):
+    """Create ``path`` and check that it is writable (before any long solve)."""
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError as err:
+        raise OSError(f"cannot create the output directory {path!r}: {err.strerror or err}") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise OSError(f"cannot write to the output directory {path!r}: permission denied")
+    return path
+
+
+def _prepare_file(path):
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        why = "is not a directory" if os.path.exists(folder) else "does not exist"
+        raise OSError(f"cannot write {path!r}: {folder!r} {why}")
+    if os.path.isdir(path):
+        raise OSError(f"cannot write {path!r}: it is a directory")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise OSError(f"cannot write {path!r}: permission denied")
+    return path
+
+
+def _describe(mission):
+    V = mission.n_vehicles
+    what = f"{V} vehicle{'s' if V > 1 else ''}, N = {mission.N}"
+    if mission.obstacles:
+        what += f", {len(mission.obstacles)} obstacle{'s' if len(mission.obstacles) > 1 else ''}"
+    if mission.current.kind != "none":
+        what += f", current {mission.current.kind}"
+    if mission.waypoints:
+        legs = len(mission.waypoints)
+        obj = "minimum time" if mission.objective == "time" else f"minimum energy at T = {mission.T:g} s"
+        return f"{legs} way-point legs, {obj} per leg ({what})"
+    if mission.objective == "time":
+        lo, hi = mission.T_bounds
+        return f"minimum time, T in [{lo:g}, {hi:g}] s ({what})"
+    return f"minimum energy at T = {mission.T:g} s ({what})"
+
+
+def _solve(mission, args, say):
+    from .missions import plan
+
+    if mission.waypoints:
+        from .missions.waypoints import solve_waypoints
+
+        bar = None
+        if not say.quiet:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(mission.waypoints), desc="legs", unit="leg", file=sys.stderr, leave=True)
+
+        def progress(k, n, leg):
+            if bar is not None:
+                bar.set_postfix_str(f"leg {k}: T = {leg.T:.2f} s, {'valid' if leg.valid else 'NOT valid'}")
+                bar.update(1)
+
+        try:
+            return solve_waypoints(mission, progress=progress)
+        finally:
+            if bar is not None:
+                bar.close()
+    if mission.objective == "time":
+        kw = {} if args.batch is None else {"batch": args.batch}
+        say(f"compiling and solving a batch of {kw.get('batch', 'the default number of')} final times "
+            f"(one vmap-ed solve per batch, then a refining batch) ...")
+        return plan.solve_time(mission, **kw)
+    say("compiling and solving (a first compile takes ~20 s; the XLA cache makes repeats fast) ...")
+    return plan.solve_energy(mission)
+
+
+def _report(say, result):
+    if result.legs:
+        for k, leg in enumerate(result.legs):
+            say(f"-- leg {k + 1}: T = {leg.T:.3f} s, {leg.status}, {int(leg.iterations)} iterations, "
+                f"{leg.total_energy_wh:.4f} Wh, {'valid' if leg.valid else leg.message}")
+            _print_search(say, leg)
+            say(iteration_table(leg.solution))
+    else:
+        _print_search(say, result)
+        say(iteration_table(result.solution))
+    timing = []
+    if math.isfinite(result.compile_seconds):
+        timing.append(f"compile {result.compile_seconds:.1f} s")
+    if math.isfinite(result.solve_seconds):
+        timing.append(f"solve {result.solve_seconds:.2f} s")
+    say(f"{result.status} after {result.iterations} iterations" + (f" ({', '.join(timing)})" if timing else ""))
+    say(f"T = {result.T:.3f} s, energy {result.total_energy_wh:.4f} Wh, terminal position error "
+        f"{result.terminal_position_error:.3g} m, propeller speeds [{result.rps_min:.2f}, {result.rps_max:.2f}] rps")
+    if result.min_obstacle_clearance_m is not None:
+        say(f"obstacle clearance (beyond the safety circle) {result.min_obstacle_clearance_m:.3f} m")
+    if result.min_vehicle_separation_m is not None:
+        say(f"closest approach between vehicles {result.min_vehicle_separation_m:.3f} m")
+    say(result.message)
+
+
+# -- commands ----------------------------------------------------------------------------------
+def cmd_examples(args) -> int:
+    from . import examples
+
+    width = max(len(n) for n in examples.SCENARIOS)
+    for name, (_, text) in examples.SCENARIOS.items():
+        print(f"{name:<{width}}  {text}")
+    return 0
+
+
+def cmd_solve(args) -> int:
+    from . import plot
+
+    say = Reporter(args.quiet)
+    say(f"pronto-jax solve {args.target}")
+    name, mission = load_target(args.target, objective=args.objective, T=args.T, N=args.N,
+                                T_bounds=tuple(args.T_bounds) if args.T_bounds else None, say=say)
+    if args.json:
+        _prepare_file(args.json)
+    out = _prepare_dir(args.out or os.path.join("out", name))
+    say(f"{name}: {_describe(mission)}")
+    t0 = time.perf_counter()
+    result = _solve(mission, args, say)
+    say(f"solved in {time.perf_counter() - t0:.1f} s wall time")
+    _report(say, result)
+
+    files = [write_trajectory_csv(os.path.join(out, "trajectory.csv"), result),
+             write_npz(os.path.join(out, "trajectory.npz"), result)]
+    files += plot.save_all(result, out, dpi=args.dpi)
+    if args.animate:
+        files.append(plot.animate(result, os.path.join(out, "animation.gif")))
+    summary_path = os.path.join(out, "summary.json")
+    summary = full_summary(result, target=args.target, files=files + [summary_path])
+    files.append(_write_json(summary_path, summary))
+    if args.json:
+        files.append(_write_json(args.json, summary))
+    say("wrote:")
+    for f in files:
+        say(f"  {f}")
+    if not result.valid:
+        Reporter.warn(f"solved, but the plan is not valid: {result.message}")
+        return 1
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    import numpy as np
+
+    from . import plot
+    from .missions import plan
+
+    say = Reporter(args.quiet)
+    lo, hi = args.T_range
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
+        raise UsageError(f"--T-range: expected 0 < LO < HI (s), got {lo:g} {hi:g}")
+    if args.count < 2:
+        raise UsageError(f"--count: expected an integer >= 2, got {args.count}")
+    say(f"pronto-jax sweep {args.target}")
+    name, mission = load_target(args.target, N=args.N)
+    if mission.waypoints:
+        raise UsageError(f"{name}: the trade-off sweep takes missions without way-points")
+    out = _prepare_dir(args.out or os.path.join("out", name))
+    Ts = np.linspace(lo, hi, args.count)
+    say(f"{name}: minimum energy at {args.count} final times in [{lo:g}, {hi:g}] s, one batched solve "
+        f"({mission.n_vehicles} vehicle{'s' if mission.n_vehicles > 1 else ''}, N = {mission.N}) ...")
+    t0 = time.perf_counter()
+    data = plan.tradeoff(mission, Ts)
+    say(f"solved in {time.perf_counter() - t0:.1f} s wall time")
+    say(f"{'T (s)':>9} {'energy (Wh)':>12}  valid  status")
+    for T, E, ok, st in zip(data["T"], data["energy_wh"], data["valid"], data["status"]):
+        say(f"{T:>9.3f} {E:>12.5f}  {'yes' if ok else 'no ':<5}  {st}")
+
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["T_s", "energy_wh", "valid", "status"])
+    for T, E, ok, st in zip(data["T"], data["energy_wh"], data["valid"], data["status"]):
+        w.writerow([repr(float(T)), repr(float(E)), "true" if ok else "false", st])
+    files = [_write_text(os.path.join(out, "tradeoff.csv"), buf.getvalue())]
+    fig = plot.tradeoff(data, title=f"{name}: energy-time trade-off")
+    files.append(plot.save_figure(fig, os.path.join(out, "tradeoff.png"), dpi=args.dpi))
+    say("wrote:")
+    for f in files:
+        say(f"  {f}")
+    if not np.any(data["valid"]):
+        Reporter.warn("no valid plan at any T of the sweep")
+        return 1
+    return 0
+
+
+# -- parser ------------------------------------------------------------------------------------
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2 (argparse prints the usage first otherwise)
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _integer(text):
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    fmt = argparse.RawDescriptionHelpFormatter
+    ap = _Parser(prog=PROG, formatter_class=fmt,
+                 description="Plan minimum-time and minimum-energy missions for Medusa marine vehicles (PRONTO in JAX).",
+                 epilog="examples:\n  pronto-jax examples\n  pronto-jax solve example1 --objective energy --T 33\n"
+                        "  pronto-jax sweep example1 --T-range 22 44 --count 8\n\n"
+                        "exit codes: 0 valid plan, 1 solved but not valid, 2 bad input, 130 interrupted")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    p = sub.add_parser("examples", help="list the reference scenarios", formatter_class=fmt,
+                       description="List the reference scenarios (shared/SCENARIOS.md), one a line.",
+                       epilog="example:\n  pronto-jax examples")
+    p.set_defaults(func=cmd_examples)
+
+    p = sub.add_parser("solve", help="solve a scenario or a mission file", formatter_class=fmt,
+                       description="Solve a mission and write trajectory.csv, trajectory.npz, summary.json "
+                                   "and the figures (PNG) to --out.",
+                       epilog="examples:\n  pronto-jax solve example1 --objective energy --T 33\n"
+                              "  pronto-jax solve example2 --N 200 --out out/ex2 --json ex2.json\n"
+                              "  pronto-jax solve my_mission.toml --objective time\n\n"
+                              "exit codes: 0 valid plan, 1 solved but not valid, 2 bad input, 130 interrupted")
+    p.add_argument("target", metavar="TARGET", help="a scenario name (pronto-jax examples) or a mission TOML file")
+    p.add_argument("--objective", choices=("time", "energy"), help="override the mission's objective")
+    p.add_argument("--T", type=float, metavar="SECONDS", help="final time for a minimum-energy plan (s)")
+    p.add_argument("--T-bounds", type=float, nargs=2, metavar=("LO", "HI"), dest="T_bounds",
+                   help="search interval for a minimum-time plan (s)")
+    p.add_argument("--N", type=_integer, metavar="STEPS", help="grid steps (per leg for way-point missions)")
+    p.add_argument("--batch", type=_integer, metavar="K",
+                   help="final times per batched solve of a minimum-time search (default: the library's)")
+    p.add_argument("--out", metavar="DIR", help="output directory (default out/<name>)")
+    p.add_argument("--json", metavar="FILE", help="also write the summary alone to FILE")
+    p.add_argument("--animate", action="store_true", help="also write animation.gif")
+    p.add_argument("--dpi", type=_integer, default=100, help="figure resolution (default 100)")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
+    p.set_defaults(func=cmd_solve)
+
+    p = sub.add_parser("sweep", help="energy-time trade-off over a range of final times", formatter_class=fmt,
+                       description="Minimum energy at COUNT final times spanning --T-range, in one batched "
+                                   "solve; writes tradeoff.csv (T_s, energy_wh, valid, status) and tradeoff.png.",
+                       epilog="example:\n  pronto-jax sweep example1 --T-range 22 44 --count 8 --out out/sweep")
+    p.add_argument("target", metavar="TARGET", help="a scenario name or a mission TOML file (no way-points)")
+    p.add_argument("--T-range", type=float, nargs=2, required=True, metavar=("LO", "HI"), dest="T_range",
+                   help="final times from LO to HI (s)")
+    p.add_argument("--count", type=_integer, required=True, metavar="K", help="number of final times")
+    p.add_argument("--N", type=_integer, metavar="STEPS", help="grid steps")
+    p.add_argument("--out", metavar="DIR", help="output directory (default out/<name>)")
+    p.add_argument("--dpi", type=_integer, default=100, help="figure resolution (default 100)")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
+    p.set_defaults(func=cmd_sweep)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:
+        print(f"\n{PROG}: interrupted; no partial files were left", file=sys.stderr)
+        return 130
+    except (ValueError, OSError) as err:  # bad input: MissionFileError is a ValueError
+        msg = " ".join(str(err).split()) or type(err).__name__
+        print(f"{PROG}: error: {msg}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

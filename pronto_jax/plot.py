@@ -1,0 +1,395 @@
+"""Figures of a mission plan (matplotlib, no pyplot: safe under Agg, in scripts and notebooks).
+
+Every function takes a :class:`pronto_jax.missions.MissionResult` (or, for
+:func:`tradeoff`, the dict of :func:`pronto_jax.missions.tradeoff`), draws on
+``ax`` when given (else on a new figure) and returns the Figure.
+
+- :func:`mission_map`        paths in the (x across, y up) plane, hulls, obstacles, current
+- :func:`propeller_speeds`   n_ps, n_sb (rps) against t, with the limits 1 and 75 rps
+- :func:`tradeoff`           minimum energy (Wh) against the final time T (s)
+- :func:`vehicle_distances`  distance between every pair of vehicles against t, with D_v
+- :func:`formation_error`    followers' distance from their formation places against t
+- :func:`animate`            a GIF of the vehicles moving along their paths
+- :func:`save_all`           the PNGs that apply to a result, written atomically
+
+Artists carry a ``gid`` so that they are easy to find: ``"trajectory"`` (one Line2D per
+vehicle, labelled by the vehicle's name), ``"hull"``, ``"obstacle"`` (the body) and
+``"safety"`` (the dashed safety circle), ``"current"`` (quiver), ``"limit"`` (limit lines),
+``"leg"`` (way-point leg boundaries).
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from typing import Optional
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Polygon
+
+from .vehicles import medusa
+
+#: Hull outline in the body frame (m): a pointed hull 1 m long, 0.3 m wide, bow at +x.
+HULL = np.array([[0.5, 0.0], [0.25, 0.15], [-0.5, 0.15], [-0.5, -0.15], [0.25, -0.15]])
+
+
+# -- helpers -----------------------------------------------------------------------------------
+def _figure(ax, size=(7.0, 4.5)):
+    """(fig, ax): ``ax``'s figure, or a new Agg figure with one axes."""
+    if ax is not None:
+        return ax.figure, ax
+    fig = Figure(figsize=size, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig, fig.add_subplot()
+
+
+def vehicle_names(mission):
+    """The vehicles' display names: their ``name`` or ``vehicle i`` (1-based)."""
+    return [v.name or f"vehicle {i + 1}" for i, v in enumerate(mission.vehicles)]
+
+
+def _color(i):
+    return f"C{i % 10}"
+
+
+def hull_outline(x, y, psi, scale=1.0):
+    """The hull polygon ``(5, 2)`` at position (x, y) m, heading ψ rad (bow along (cos ψ, sin ψ))."""
+    c, s = np.cos(psi), np.sin(psi)
+    R = np.array([[c, -s], [s, c]])
+    return np.array([x, y]) + (scale * HULL) @ R.T
+
+
+def _hull_steps(n_points, count):
+    return np.unique(np.linspace(0, n_points - 1, count).round().astype(int))
+
+
+def _leg_ends(result):
+    """Times (s) at which way-point legs end, the last excepted."""
+    if not getattr(result, "legs", None) or len(result.legs) < 2:
+        return []
+    return list(np.cumsum([leg.T for leg in result.legs])[:-1])
+
+
+def _mark_legs(ax, result):
+    for k, t in enumerate(_leg_ends(result)):
+        ax.axvline(t, color="0.6", lw=0.8, ls=":", gid="leg", label="leg ends" if k == 0 else "_leg")
+
+
+def _title(result):
+    kind = "minimum time" if result.objective == "time" else "minimum energy"
+    tail = "" if result.valid else "  (NOT VALID)"
+    return (f"{result.mission.name}: {kind}, T = {result.T:.2f} s, "
+            f"E = {float(np.sum(result.energy_wh)):.3f} Wh{tail}")
+
+
+def _current_field(ax, current, bounds, n=(17, 11), t=0.0):
+    """Quiver arrows of the current at time ``t`` over ``bounds = (x0, x1, y0, y1)``."""
+    if current is None or current.kind == "none":
+        return None
+    import jax.numpy as jnp
+
+    X, Y = np.meshgrid(np.linspace(bounds[0], bounds[1], n[0]), np.linspace(bounds[2], bounds[3], n[1]))
+    vx, vy = current(jnp.asarray(X), jnp.asarray(Y), jnp.asarray(t))
+    vx = np.broadcast_to(np.asarray(vx, dtype=float), X.shape)
+    vy = np.broadcast_to(np.asarray(vy, dtype=float), X.shape)
+    if not np.any(np.hypot(vx, vy) > 1e-12):
+        return None
+    return ax.quiver(X, Y, vx, vy, color="tab:blue", alpha=0.25, width=0.0025, gid="current",
+                     label="current", zorder=0)
+
+
+def _bounds(result, pad=3.0, min_aspect=0.35):
+    pts = [result.x[:, :, :2].reshape(-1, 2)]
+    for v in result.mission.vehicles:
+        pts.append(np.array([v.start[:2], v.goal[:2]]))
+    for o in result.mission.obstacles:
+        r = o.clearance_radius
+        pts.append(np.array(o.center) + np.array([[-r, -r], [r, r]]))
+    for w in result.mission.waypoints:
+        pts.append(np.array([w.position]))
+    p = np.concatenate(pts)
+    lo, hi = p.min(axis=0) - pad, p.max(axis=0) + pad
+    w, h = hi - lo
+    if h < min_aspect * w:  # a thin strip: show more of the water (and the current) around it
+        mid = 0.5 * (lo[1] + hi[1])
+        lo[1], hi[1] = mid - 0.5 * min_aspect * w, mid + 0.5 * min_aspect * w
+    return lo[0], hi[0], lo[1], hi[1]
+
+
+# -- figures -----------------------------------------------------------------------------------
+def mission_map(result, ax=None, *, hulls: int = 9, hull_scale: float = 1.0, current: bool = True,
+                legend: bool = True, title: Optional[str] = None, trajectory_alpha: float = 1.0):
+    """The plan in the horizontal plane: x across, y up (m), equal aspect.
+
+    One Line2D per vehicle (``gid="trajectory"``, labelled by its name), start (○) and
+    goal (★) markers, ``hulls`` hull outlines per vehicle at equal time intervals
+    (start and end included) showing the heading, way-points (◇), every obstacle as a
+    filled Circle (the body, ``gid="obstacle"``) and a dashed Circle (radius + safety,
+    ``gid="safety"``), and the current at t = 0 as quiver arrows in the background.
+    """
+    m = result.mission
+    names = vehicle_names(m)
+    bounds = _bounds(result)
+    aspect = (bounds[3] - bounds[2]) / (bounds[1] - bounds[0])
+    own = ax is None
+    w = 6.2  # axes size (in) at equal aspect; the figure adds room for the labels and the legend
+    h = float(np.clip(w * aspect, 2.0, 6.2))
+    w = h / aspect
+    fig, ax = _figure(ax, (w + 2.1, h + 0.9))
+    if current:
+        _current_field(ax, m.current, bounds)
+    for j, o in enumerate(m.obstacles):
+        ax.add_patch(Circle(o.center, o.radius, facecolor="0.45", edgecolor="0.2", gid="obstacle",
+                            label="obstacle" if j == 0 else "_obstacle", zorder=2))
+        ax.add_patch(Circle(o.center, o.clearance_radius, fill=False, edgecolor="tab:red", ls="--", lw=1.0,
+                            gid="safety", label="safety distance" if j == 0 else "_safety", zorder=2))
+    if m.waypoints:
+        wp = np.array([w.position for w in m.waypoints])
+        ax.scatter(wp[:, 0], wp[:, 1], marker="D", s=40, facecolor="none", edgecolor="k", zorder=4,
+                   label="way-points", gid="waypoint")
+    N1 = result.x.shape[1]
+    for i, name in enumerate(names):
+        xi = result.x[i]
+        col = _color(i)
+        ax.plot(xi[:, medusa.IX], xi[:, medusa.IY], color=col, lw=1.6, label=name, gid="trajectory",
+                alpha=trajectory_alpha, zorder=3)
+        ax.scatter([m.vehicles[i].start[0]], [m.vehicles[i].start[1]], marker="o", s=36, facecolor="white",
+                   edgecolor=col, linewidth=1.5, zorder=5, gid="start", label="start" if i == 0 else "_start")
+        g = m.vehicles[i].goal if not m.waypoints else xi[-1, :3]
+        ax.scatter([g[0]], [g[1]], marker="*", s=110, color=col, edgecolor="k", linewidth=0.5, zorder=5,
+                   gid="goal", label="goal" if i == 0 else "_goal")
+        if hulls > 0:
+            for k in _hull_steps(N1, hulls):
+                ax.add_patch(Polygon(hull_outline(xi[k, medusa.IX], xi[k, medusa.IY], xi[k, medusa.IPSI],
+                                                  hull_scale), closed=True, facecolor=col, edgecolor="k",
+                                     lw=0.6, alpha=0.9, gid="hull", zorder=4))
+    if m.formation is not None and hulls > 0:  # the formation's shape at the hull times
+        lead = m.formation.leader
+        for k in _hull_steps(N1, hulls):
+            for i in range(m.n_vehicles):
+                if i != lead:
+                    ax.plot(result.x[[lead, i], k, medusa.IX], result.x[[lead, i], k, medusa.IY], color="0.5",
+                            lw=0.7, ls=":", gid="formation_link", label="_formation", zorder=2)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlim(bounds[0], bounds[1])
+    ax.set_ylim(bounds[2], bounds[3])
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(_title(result) if title is None else title, fontsize=10)
+    ax.grid(True, lw=0.3, alpha=0.5)
+    if legend and own:  # beside the map, where it hides nothing
+        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=8)
+    elif legend:
+        ax.legend(loc="best", fontsize=8, framealpha=0.8)
+    return fig
+
+
+def propeller_speeds(result, ax=None):
+    """Port and starboard propeller speeds (rps) against t (s), held on each interval,
+    with horizontal limit lines (``gid="limit"``) at n_min and n_max (1 and 75 rps)."""
+    fig, ax = _figure(ax)
+    m = result.mission
+    t = np.asarray(result.t)
+    for i, name in enumerate(vehicle_names(m)):
+        u = np.asarray(result.u[i])
+        ue = np.concatenate([u, u[-1:]], axis=0)
+        ax.step(t, ue[:, medusa.INPS], where="post", color=_color(i), lw=1.2, label=f"{name} n_ps (port)",
+                gid="propeller")
+        ax.step(t, ue[:, medusa.INSB], where="post", color=_color(i), lw=1.2, ls="--",
+                label=f"{name} n_sb (starboard)", gid="propeller")
+    limits = sorted({float(np.asarray(getattr(v.params, k))) for v in m.vehicles for k in ("n_min", "n_max")})
+    for k, n in enumerate(limits):
+        ax.axhline(n, color="tab:red", lw=1.0, ls=":", gid="limit", label="limits" if k == 0 else "_limit")
+    _mark_legs(ax, result)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("propeller speed (rps)")
+    ax.set_title(f"{m.name}: propeller speeds", fontsize=10)
+    ax.set_xlim(t[0], t[-1])
+    ax.grid(True, lw=0.3, alpha=0.5)
+    ax.legend(loc="best", fontsize=8)
+    return fig
+
+
+def tradeoff(data: dict, ax=None, *, minimum_time: Optional[float] = None, title: str = "energy-time trade-off"):
+    """Minimum energy (Wh) against the final time T (s), from :func:`pronto_jax.missions.tradeoff`'s
+    dict (``T``, ``energy_wh``, ``valid``); valid plans ●, invalid ones ×."""
+    fig, ax = _figure(ax)
+    T = np.asarray(data["T"], dtype=float)
+    E = np.asarray(data["energy_wh"], dtype=float)
+    valid = np.asarray(data.get("valid", np.ones_like(T, dtype=bool)), dtype=bool)
+    order = np.argsort(T)
+    ax.plot(T[order], E[order], color="C0", lw=1.2, gid="tradeoff", label="minimum energy")
+    if valid.any():
+        ax.plot(T[valid], E[valid], "o", color="C0", label="valid plan", gid="valid")
+    if (~valid).any():
+        ax.plot(T[~valid], E[~valid], "x", color="tab:red", ms=8, label="not valid", gid="invalid")
+    if minimum_time is not None:
+        ax.axvline(minimum_time, color="0.4", ls="--", lw=1.0, gid="limit", label=f"minimum time {minimum_time:.2f} s")
+    ax.set_xlabel("final time T (s)")
+    ax.set_ylabel("energy (Wh)")
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, lw=0.3, alpha=0.5)
+    ax.legend(loc="best", fontsize=8)
+    return fig
+
+
+def pairwise_distances(result):
+    """``(pairs, d)``: the index pairs (i, j), i < j, and their distances ``d (P, N+1)`` in m."""
+    V = result.x.shape[0]
+    P = [(i, j) for i in range(V) for j in range(i + 1, V)]
+    p = np.asarray(result.x[:, :, :2])
+    d = np.array([np.linalg.norm(p[i] - p[j], axis=1) for i, j in P]).reshape(len(P), -1)
+    return P, d
+
+
+def vehicle_distances(result, ax=None):
+    """Distance (m) between every pair of vehicles against t (s), with the minimum safety
+    distance D_v as a horizontal line (``gid="limit"``).  Needs two vehicles or more."""
+    m = result.mission
+    if m.n_vehicles < 2:
+        raise ValueError("vehicle_distances: the mission has one vehicle; distances need two or more")
+    fig, ax = _figure(ax)
+    names = vehicle_names(m)
+    P, d = pairwise_distances(result)
+    for k, (i, j) in enumerate(P):
+        ax.plot(result.t, d[k], color=_color(k), lw=1.4, label=f"{names[i]} – {names[j]}", gid="distance")
+    if m.vehicle_distance is not None:
+        ax.axhline(m.vehicle_distance, color="tab:red", ls="--", lw=1.0, gid="limit",
+                   label=f"safety distance D_v = {m.vehicle_distance:g} m")
+    _mark_legs(ax, result)
+    ax.set_ylim(bottom=0.0)
+    ax.set_xlim(result.t[0], result.t[-1])
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("distance (m)")
+    ax.set_title(f"{m.name}: distances between vehicles", fontsize=10)
+    ax.grid(True, lw=0.3, alpha=0.5)
+    ax.legend(loc="best", fontsize=8)
+    return fig
+
+
+def formation_errors(result):
+    """``(followers, e)``: follower indices and their distance ``e (F, N+1)`` (m) from their
+    formation places ``p_w,i`` (thesis eq. 37, :func:`pronto_jax.missions.build.formation_targets`)."""
+    import jax
+    import jax.numpy as jnp
+
+    from .missions.build import formation_targets
+
+    f = result.mission.formation
+    if f is None:
+        raise ValueError("formation_error: the mission has no formation")
+    offsets = jnp.asarray(f.offsets, dtype=jnp.float64)
+    xs = jnp.asarray(np.transpose(result.x, (1, 0, 2)))  # (N+1, V, 6)
+    targets = np.asarray(jax.vmap(lambda xk: formation_targets(xk, offsets, f.leader))(xs))  # (N+1, V, 2)
+    followers = [i for i in range(result.mission.n_vehicles) if i != f.leader]
+    e = np.array([np.linalg.norm(result.x[i, :, :2] - targets[:, i], axis=1) for i in followers])
+    return followers, e
+
+
+def formation_error(result, ax=None):
+    """Each follower's distance (m) from its formation place against t (s)."""
+    followers, e = formation_errors(result)
+    fig, ax = _figure(ax)
+    names = vehicle_names(result.mission)
+    for k, i in enumerate(followers):
+        ax.plot(result.t, e[k], color=_color(i), lw=1.4, label=names[i], gid="formation")
+    _mark_legs(ax, result)
+    ax.set_ylim(bottom=0.0)
+    ax.set_xlim(result.t[0], result.t[-1])
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("distance from formation place (m)")
+    ax.set_title(f"{result.mission.name}: formation error", fontsize=10)
+    ax.grid(True, lw=0.3, alpha=0.5)
+    ax.legend(loc="best", fontsize=8)
+    return fig
+
+
+# -- files -------------------------------------------------------------------------------------
+def _umask():
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+@contextlib.contextmanager
+def atomic_path(path, suffix: Optional[str] = None):
+    """Yield a temporary path in ``path``'s folder; on success it replaces ``path``
+    (``os.replace``), on any exception (Ctrl-C included) it is removed.  ``suffix``
+    (default: ``path``'s extension) ends the temporary name, for writers that pick a
+    format by extension."""
+    path = os.fspath(path)
+    folder, base = os.path.split(os.path.abspath(path))
+    suffix = os.path.splitext(base)[1] if suffix is None else suffix
+    fd, tmp = tempfile.mkstemp(prefix=f".{base}.", suffix=".tmp" + suffix, dir=folder)
+    os.close(fd)
+    try:
+        yield tmp
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def save_figure(fig, path, dpi: int = 100):
+    """Write ``fig`` as a PNG to ``path`` atomically; returns ``path``."""
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=dpi)
+    return os.fspath(path)
+
+
+def figures(result) -> dict:
+    """The figures that apply to ``result``: ``{file stem: Figure}``."""
+    figs = {"map": mission_map(result), "propeller_speeds": propeller_speeds(result)}
+    if result.mission.n_vehicles > 1:
+        figs["vehicle_distances"] = vehicle_distances(result)
+    if result.mission.formation is not None:
+        figs["formation_error"] = formation_error(result)
+    return figs
+
+
+def save_all(result, out_dir, *, dpi: int = 100) -> list:
+    """Write the PNGs that apply to ``result`` into ``out_dir`` (created if needed):
+    ``map.png``, ``propeller_speeds.png``, and ``vehicle_distances.png`` (two vehicles or
+    more), ``formation_error.png`` (a formation).  Returns their paths."""
+    os.makedirs(out_dir, exist_ok=True)
+    return [save_figure(fig, os.path.join(out_dir, f"{stem}.png"), dpi=dpi) for stem, fig in figures(result).items()]
+
+
+def animate(result, path, fps: int = 10, *, frames: int = 60, dpi: int = 80, hull_scale: float = 2.0):
+    """Write a GIF of the vehicles moving along their plans (matplotlib's PillowWriter).
+
+    ``frames`` (≤ 60 keeps the file small) equally spaced grid times; hulls drawn
+    ``hull_scale`` × life size so they show at the map's scale.  Returns ``path``.
+    """
+    from matplotlib.animation import PillowWriter
+
+    fig = mission_map(result, hulls=0, trajectory_alpha=0.25, legend=False)
+    ax = fig.axes[0]
+    V, N1 = result.x.shape[0], result.x.shape[1]
+    idx = np.unique(np.linspace(0, N1 - 1, max(2, int(frames))).round().astype(int))
+    trails = [ax.plot([], [], color=_color(i), lw=2.0, gid="trail")[0] for i in range(V)]
+    boats = [ax.add_patch(Polygon(HULL, closed=True, facecolor=_color(i), edgecolor="k", lw=0.6, zorder=6))
+             for i in range(V)]
+    clock = ax.text(0.02, 0.95, "", transform=ax.transAxes, fontsize=9, va="top")
+    fig.set_dpi(dpi)
+    fig.canvas.draw()
+    fig.set_layout_engine("none")  # lay out once, not on every frame
+
+    def draw(k):
+        for i in range(V):
+            xi = result.x[i]
+            trails[i].set_data(xi[:k + 1, medusa.IX], xi[:k + 1, medusa.IY])
+            boats[i].set_xy(hull_outline(xi[k, medusa.IX], xi[k, medusa.IY], xi[k, medusa.IPSI], hull_scale))
+        clock.set_text(f"t = {result.t[k]:5.1f} s")
+
+    writer = PillowWriter(fps=fps)
+    with atomic_path(path, suffix=".gif") as tmp:
+        with writer.saving(fig, tmp, dpi):  # one draw per frame (FuncAnimation would draw three)
+            for k in idx:
+                draw(int(k))
+                writer.grab_frame()
+    return os.fspath(path)
