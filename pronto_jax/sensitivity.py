@@ -1,0 +1,556 @@
+"""Differentiable solves: derivatives of the optimum with respect to the problem's data.
+
+``solve_differentiable(problem, guess, options=...)`` returns exactly what
+:func:`pronto_jax.solve` returns, but ``jax.grad`` (``mode="reverse"``, the
+default) or ``jax.jvp`` / ``jax.jacfwd`` (``mode="forward"``) of its outputs with
+respect to the data of the problem — ``x0``, ``T`` and every array in
+``params`` (obstacle centres, goals, current strength, vehicle parameters,
+formation offsets, weights) — are computed by *implicit differentiation at the
+optimum*, never by differentiating through the Newton iterations.
+
+Derivation (see docs/differentiable.md).  With θ the problem's data, the
+discrete problem is
+
+    min Σ_k h L(x_k, u_k, t_k; θ) + m(x_N; θ)   s.t.  x_{k+1} = F(x_k, u_k, t_k; θ),  x_0 = x0(θ)
+
+(L with the barrier at the solution's final ε, δ; h = T/N, t_k = k h).  Its
+Lagrangian, with the costate λ (λ_N = ∇m, λ_k = h∇ₓL_k + A_kᵀλ_{k+1}), is
+
+    ℒ = Σ_k [h L_k + λ_{k+1}ᵀ (F_k − x_{k+1})] + m(x_N) + λ_0ᵀ (x0(θ) − x_0).
+
+Differentiating the optimality conditions ∇_ξ ℒ = 0 and the constraints in a
+direction dθ gives the sensitivity dξ = (z, v) as the solution of an LQ problem
+
+    min Σ_k ½ (z_k, v_k)ᵀ W_k (z_k, v_k) + g_kᵀ (z_k, v_k) + ½ z_Nᵀ W_N z_N + g_Nᵀ z_N
+    s.t. z_{k+1} = A_k z_k + B_k v_k + c_k,   z_0 = dx0
+
+with the Newton weights at the optimum ``W_k = ∇²(h L_k + λ_{k+1}ᵀ F_k)``,
+``W_N = ∇²m``, the mixed derivatives ``g = ∂_θ ∇_ξ ℒ · dθ``, and the
+θ-dependence of the constraints ``c_k = ∂_θ F_k · dθ``, ``dx0``.  It is solved by
+one backward Riccati sweep and one forward rollout (:func:`lq_affine`).
+
+Reverse mode uses the symmetry of the KKT matrix: for cotangents w̄ = (x̄, ū),
+solve the same LQ once with linear term −w̄ and no affine terms, giving (ζ, ν)
+and its costate p, then
+
+    θ̄ = −∇_θ [ ⟨∇_ξ ℒ(ξ*; θ), (ζ, ν)⟩ + ⟨x0(θ), p_0⟩ + Σ_k ⟨F_k(θ), p_{k+1}⟩ ]
+
+(one ``jax.vjp`` of the Lagrangian's gradient).  The optimal cost needs no LQ
+at all (envelope theorem): ``dJ*/dθ = ∂_θ ℒ(ξ*, λ; θ)``; when only the cost
+carries a cotangent the LQ sweep is skipped (a ``lax.cond``).
+
+Other outputs: ``raw_cost`` (the cost without the barrier), the gains ``K``
+and the grid ``t`` are smooth functions of (ξ*, θ) and are differentiated by
+the chain rule through ξ*.  ``status``, ``converged``, ``iterations``,
+``history``, ``eps`` and ``delta`` carry no derivative (zero cotangents).
+
+Assumptions: the solve converged (status converged, or infeasible — both mean
+the last-stage Newton decrement fell below ``tol``); strict second-order
+sufficiency at the optimum (every ``Quu`` of the sensitivity Riccati sweep
+positive definite, equivalently the reduced Hessian positive definite); the
+optimum is a smooth function of θ near θ (no active-set change: the barrier
+keeps this true at fixed ε, δ).  With ``strict=True`` (default) derivatives are
+NaN where an assumption visibly fails (not converged, or a Cholesky fails).
+``T`` is data like the rest (through h = T/N and the grid t_k = k T/N).
+The guess carries no derivative: the optimum does not depend on it.
+"""
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.custom_derivatives import CustomVJPPrimal, SymbolicZero
+from jax.scipy.linalg import cho_solve
+
+from . import discretize
+from .options import Options
+from .problem import Problem, _as_data
+from .regulator import regulator
+from .solution import CONVERGED, INFEASIBLE, Solution
+from .solver import _parse_guess, discretization, solve
+
+__all__ = ["solve_differentiable", "solution_jvp", "solution_vjp", "replace_data", "lq_affine", "LQSolution",
+           "kkt_data", "KKTData"]
+
+
+# -- the LQ problem with an affine dynamics term and a nonzero initial state ---------------------
+class LQSolution(NamedTuple):
+    z: jax.Array  # (N+1, n)
+    v: jax.Array  # (N, m)
+    p: jax.Array  # (N+1, n) costate p_k = P_k z_k + r_k (= −multiplier of the dynamics rows)
+    ok: jax.Array  # every Quu positive definite
+
+
+def lq_affine(A, B, Q, S, R, gx, gu, gN, PN, c=None, z0=None) -> LQSolution:
+    """Solve ``min Σ_k ½(z,v)ᵀ[[Q,S],[Sᵀ,R]](z,v) + gxᵀz + guᵀv + ½z_NᵀP_N z_N + g_Nᵀz_N``
+    subject to ``z_{k+1} = A_k z_k + B_k v_k + c_k``, ``z_0 = z0``.
+
+    ``descent.lq_direction`` is the case ``c = 0, z0 = 0``; this variant also
+    returns the costate ``p_k = ∂V_k/∂z_k`` (needed by the reverse-mode
+    contraction).  Backward sweep with the value ``V_{k+1}(z) = ½zᵀPz + rᵀz``:
+    ``r' = r + P c``, ``Quu = R + BᵀPB``, ``Qux = Sᵀ + BᵀPA``, ``Qxx = Q + AᵀPA``,
+    ``qu = gu + Bᵀr'``, ``qx = gx + Aᵀr'``, ``K = Quu⁻¹Qux``, ``k = Quu⁻¹qu``,
+    ``P ← Qxx − QuxᵀK``, ``r ← qx − Quxᵀk``; forward ``v = −Kz − k``.
+    """
+    N, n = A.shape[0], A.shape[-1]
+    if c is None:
+        c = jnp.zeros((N, n), A.dtype)
+    if z0 is None:
+        z0 = jnp.zeros((n,), A.dtype)
+
+    def back(carry, inp):
+        P, r, ok = carry
+        A_k, B_k, Q_k, S_k, R_k, gx_k, gu_k, c_k = inp
+        rc = r + P @ c_k
+        PA, PB = P @ A_k, P @ B_k
+        Quu = R_k + B_k.T @ PB
+        Qux = S_k.T + B_k.T @ PA
+        Qxx = Q_k + A_k.T @ PA
+        qu = gu_k + B_k.T @ rc
+        qx = gx_k + A_k.T @ rc
+        L = jnp.linalg.cholesky(0.5 * (Quu + Quu.T))
+        ok_k = jnp.all(jnp.isfinite(L))
+        Kk = cho_solve((L, True), Qux)
+        kk = cho_solve((L, True), qu)
+        P_new = Qxx - Qux.T @ Kk
+        r_new = qx - Qux.T @ kk
+        P_new = 0.5 * (P_new + P_new.T)
+        return (P_new, r_new, ok & ok_k), (Kk, kk, P_new, r_new)
+
+    PN = 0.5 * (PN + PN.T)
+    (_, _, ok), (K, k, Ps, rs) = jax.lax.scan(
+        back, (PN, gN, jnp.array(True)), (A, B, Q, S, R, gx, gu, c), reverse=True)
+
+    def fwd(z, inp):
+        A_k, B_k, K_k, k_k, c_k = inp
+        v = -K_k @ z - k_k
+        return A_k @ z + B_k @ v + c_k, (z, v)
+
+    zN, (z, v) = jax.lax.scan(fwd, z0, (A, B, K, k, c))
+    z = jnp.concatenate([z, zN[None]])
+    Ps = jnp.concatenate([Ps, PN[None]])
+    rs = jnp.concatenate([rs, gN[None]])
+    p = jnp.einsum("kij,kj->ki", Ps, z) + rs
+    return LQSolution(z, v, p, ok)
+
+
+# -- KKT data at the optimum ---------------------------------------------------------------
+class KKTData(NamedTuple):
+    A: jax.Array  # (N, n, n)
+    B: jax.Array  # (N, n, m)
+    W: jax.Array  # (N, n+m, n+m)  ∇²(h L_k + λ_{k+1}ᵀ F_k)
+    WN: jax.Array  # (n, n)  ∇²m(x_N)
+    lam: jax.Array  # (N+1, n) costate λ_0 … λ_N
+    stationarity: jax.Array  # max |h∇ᵤL_k + B_kᵀλ_{k+1}| (zero at an exact optimum)
+
+
+def kkt_data(problem: Problem, x, u, eps, delta, integrator="rk4", hockey=(), hessian: bool = True) -> KKTData:
+    """Linearisation, costate and Newton weights of the discrete problem at ``(x, u)``.
+
+    The costate is the open-loop multiplier ``λ_N = ∇m(x_N)``,
+    ``λ_k = h∇ₓL_k + A_kᵀλ_{k+1}``; at an optimum it equals the closed-loop costate
+    of the regulator sweep (``h∇ᵤL_k + B_kᵀλ_{k+1} = 0``).  ``hessian=False``: no weights
+    (``W``, ``WN`` are None; the envelope theorem needs only λ).
+    """
+    d = discretization(problem, integrator, hockey)
+    t, h = d.t, d.h
+    n = x.shape[-1]
+    A, B, stages = jax.vmap(d.linearize)(x[:-1], u, t[:-1])
+    lx, lu = jax.vmap(jax.grad(d.running, argnums=(0, 1)), (0, 0, 0, None, None))(
+        x[:-1], u, t[:-1], eps, delta)
+    mx = jax.grad(d.terminal)(x[-1])
+
+    def costate(lam_next, inp):
+        A_k, hlx_k = inp
+        lam = hlx_k + A_k.T @ lam_next
+        return lam, lam
+
+    _, lam = jax.lax.scan(costate, mx, (A, h * lx), reverse=True)
+    lam = jnp.concatenate([lam, mx[None]])
+    stat = jnp.max(jnp.abs(h * lu + jnp.einsum("kij,ki->kj", B, lam[1:])))
+    if not hessian:
+        return KKTData(A, B, None, None, lam, stat)
+
+    def running_h(xu, tk):
+        return h * d.running(xu[:n], xu[n:], tk, eps, delta)
+
+    xu = jnp.concatenate([x[:-1], u], axis=1)
+    W = jax.vmap(jax.hessian(running_h))(xu, t[:-1]) + jax.vmap(d.weighted_hessian)(stages, u, t[:-1], lam[1:])
+    WN = jax.hessian(d.terminal)(x[-1])
+    return KKTData(A, B, W, WN, lam, stat)
+
+
+def _lagrangian(problem: Problem, x, u, lam, eps, delta, integrator, hockey):
+    """``(ℒ, F)``: the Lagrangian at ``(x, u)`` with the multipliers ``lam`` fixed, and the steps.
+
+    ``ℒ = Σ_k [h L_k + λ_{k+1}ᵀ (F_k − x_{k+1})] + m(x_N) + λ_0ᵀ (x0 − x_0)``; at a feasible
+    trajectory its value is the cost J, and its θ-gradient at the optimum is dJ*/dθ.
+    """
+    d = discretization(problem, integrator, hockey)
+    t, h = d.t, d.h
+    run = jax.vmap(d.running, (0, 0, 0, None, None))(x[:-1], u, t[:-1], eps, delta)
+    F = jax.vmap(d.step)(x[:-1], u, t[:-1])
+    cons = jnp.sum(lam[1:] * (F - x[1:])) + lam[0] @ (problem.x0 - x[0])
+    return h * jnp.sum(run) + d.terminal(x[-1]) + cons, F
+
+
+def _gains(problem: Problem, x, u, Qr, Rr, Pr1, integrator, hockey):
+    """The plan's regulator gains ``K (N, m, n)`` at ``(x, u)`` (as in ``solve``)."""
+    d = discretization(problem, integrator, hockey)
+    A, B, _ = jax.vmap(d.linearize)(x[:-1], u, d.t[:-1])
+    return regulator(A, B, d.h * Qr, d.h * Rr, Pr1)
+
+
+def _raw_cost(problem: Problem, x, u, integrator, hockey):
+    """The cost without the barrier terms (``Solution.raw_cost``)."""
+    d = discretization(problem, integrator, hockey)
+    t, h = d.t, d.h
+    return h * jnp.sum(jax.vmap(problem.running_cost, (0, 0, 0, None))(x[:-1], u, t[:-1], problem.params)) \
+        + d.terminal(x[-1])
+
+
+def _grid(problem: Problem):
+    return discretize.grid(problem.T, problem.N)[0]
+
+
+def replace_data(problem: Problem, *, x0=None, T=None, params=None) -> Problem:
+    """A copy of ``problem`` with some of its data (``x0``, ``T``, ``params``) replaced.
+
+    Unlike ``Problem.replace`` it does not validate (it rebuilds the pytree), so it
+    works on traced values under ``jit``, ``make_jaxpr``, ``grad`` and ``vmap``.
+    """
+    return Problem.tree_unflatten(problem.tree_flatten()[1], (
+        problem.x0 if x0 is None else jnp.asarray(x0, dtype=jnp.float64),
+        problem.T if T is None else jnp.asarray(T, dtype=jnp.float64),
+        problem.params if params is None else jax.tree.map(_as_data, params)))
+
+
+# -- float / non-float leaves ---------------------------------------------------------------
+def _is_float(a) -> bool:
+    return bool(np.issubdtype(jnp.result_type(a), np.inexact))
+
+
+def _split(problem: Problem):
+    """``(float_leaves, rebuild)``: differentiate only the inexact leaves."""
+    leaves, treedef = jax.tree.flatten(problem)
+    mask = [_is_float(a) for a in leaves]
+    floats = [a for a, f in zip(leaves, mask) if f]
+
+    def rebuild(fl):
+        it = iter(fl)
+        return jax.tree.unflatten(treedef, [next(it) if f else a for a, f in zip(leaves, mask)])
+
+    return floats, rebuild, mask, treedef, leaves
+
+
+def _float0_like(a):
+    return np.zeros(np.shape(a), dtype=jax.dtypes.float0)
+
+
+def _zero_cotangent(a):
+    return jnp.zeros_like(a) if _is_float(a) else _float0_like(a)
+
+
+def _problem_cotangent(problem: Problem, float_grads, scale=1.0):
+    _, _, mask, treedef, leaves = _split(problem)
+    it = iter(float_grads)
+    out = [next(it) * scale if f else _float0_like(a) for a, f in zip(leaves, mask)]
+    return jax.tree.unflatten(treedef, out)
+
+
+def _tangent_floats(problem: Problem, dproblem: Problem):
+    """The float leaves of a tangent Problem (float0 / None tangents become zeros)."""
+    leaves, _ = jax.tree.flatten(problem)
+    dleaves = jax.tree.leaves(dproblem)
+    out = []
+    for a, da in zip(leaves, dleaves):
+        if not _is_float(a):
+            continue
+        if da is None or getattr(da, "dtype", None) == jax.dtypes.float0:
+            da = jnp.zeros_like(a)
+        out.append(jnp.asarray(da, dtype=jnp.result_type(a)))
+    return out
+
+
+# -- the rules -----------------------------------------------------------------------------
+class _Static(NamedTuple):
+    options: Options
+    integrator: object
+    hockey: tuple
+    strict: bool
+    gains: bool
+
+
+def _static_for(problem: Problem, guess, options: Optional[Options], strict: bool, gains: bool = True):
+    options = Options() if options is None else options
+    if not isinstance(options, Options):
+        raise ValueError(f"options: expected a pronto_jax.Options, got {type(options).__name__}")
+    if not isinstance(problem, Problem):
+        raise ValueError(f"problem: expected a pronto_jax.Problem, got {type(problem).__name__}")
+    _, _, _, m = _parse_guess(problem, guess)
+    k = problem.check_shapes(m)
+    hockey = tuple(bool(b) for b in problem.hockey_mask(k)) if k else ()
+    return _Static(options, options.integrator, hockey, bool(strict), bool(gains))
+
+
+def _weights(options: Options, n: int, m: int):
+    return (jnp.asarray(options.weight("Q_r", n)), jnp.asarray(options.weight("R_r", m)),
+            jnp.asarray(options.weight("P_r1", n)))
+
+
+def _lq_from_kkt(kd: KKTData, gx, gu, gN, c=None, z0=None):
+    n = kd.A.shape[-1]
+    W = kd.W
+    return lq_affine(kd.A, kd.B, W[:, :n, :n], W[:, :n, n:], W[:, n:, n:], gx, gu, gN, kd.WN, c, z0)
+
+
+def _valid_factor(status, ok, strict):
+    if not strict:
+        return jnp.array(1.0)
+    good = ((status == CONVERGED) | (status == INFEASIBLE)) & ok
+    return jnp.where(good, 1.0, jnp.nan)
+
+
+@functools.partial(jax.jit, static_argnames=("integrator", "hockey", "strict", "gains"))
+def _jvp_core(problem, x, u, eps, delta, status, dfloats, Qr, Rr, Pr1, *, integrator, hockey, strict, gains):
+    """Tangents ``(dx, du, dcost, draw, dK, dt)`` along the float-leaf tangent ``dfloats``."""
+    floats, rebuild, *_ = _split(problem)
+    kd = kkt_data(problem, x, u, eps, delta, integrator, hockey)
+    lam = kd.lam
+
+    def theta_derivative(xx, uu):
+        """∂_θ(ℒ, F, x0)·dθ at (xx, uu); ∇_ξ of its first entry is the mixed term M dθ."""
+        def terms(fl):
+            p = rebuild(fl)
+            L, F = _lagrangian(p, xx, uu, lam, eps, delta, integrator, hockey)
+            return L, F, p.x0
+
+        _, (dL, dF, dx0) = jax.jvp(terms, (floats,), (dfloats,))
+        return dL, (dL, dF, dx0)
+
+    (gx, gu), (dL, dF, dx0) = jax.grad(theta_derivative, argnums=(0, 1), has_aux=True)(x, u)
+    sol = _lq_from_kkt(kd, gx[:-1], gu, gx[-1], dF, dx0)
+    good = _valid_factor(status, sol.ok, strict)
+    dx, du = sol.z * good, sol.v * good
+    # the chain rule through ξ* for the outputs that are smooth functions of (ξ*, θ)
+    _, draw = jax.jvp(lambda fl, xx, uu: _raw_cost(rebuild(fl), xx, uu, integrator, hockey),
+                      (floats, x, u), (dfloats, dx, du))
+    _, dt = jax.jvp(lambda fl: _grid(rebuild(fl)), (floats,), (dfloats,))
+    if gains:
+        _, dK = jax.jvp(lambda fl, xx, uu: _gains(rebuild(fl), xx, uu, Qr, Rr, Pr1, integrator, hockey),
+                        (floats, x, u), (dfloats, dx, du))
+    else:  # not asked for: a loud NaN rather than a silent zero
+        dK = jnp.full((u.shape[0], u.shape[1], x.shape[1]), jnp.nan)
+    return dx, du, dL * good, draw, dK, dt
+
+
+@functools.partial(jax.jit, static_argnames=("integrator", "hockey", "strict"))
+def _vjp_core(problem, x, u, eps, delta, status, xbar, ubar, cbar, rawbar, Kbar, tbar, Qr, Rr, Pr1,
+              *, integrator, hockey, strict):
+    """Float-leaf cotangents of the problem from output cotangents (``None``: a zero).
+
+    Which cotangents are ``None`` is static (part of the jit key): the adjoint LQ
+    runs only when x, u, raw_cost or K carry one; the cost alone is the envelope term.
+    """
+    floats, rebuild, *_ = _split(problem)
+    through_xi = any(a is not None for a in (xbar, ubar, rawbar, Kbar))
+    kd = kkt_data(problem, x, u, eps, delta, integrator, hockey, hessian=through_xi)
+    lam = kd.lam
+    grads = [jnp.zeros_like(a) for a in floats]
+    add = lambda gs: [a + b for a, b in zip(grads, gs)]
+
+    # direct θ-dependence of the outputs that are functions of (ξ*, θ), and their ξ-gradients
+    wx = jnp.zeros_like(x) if xbar is None else xbar
+    wu = jnp.zeros_like(u) if ubar is None else ubar
+    if rawbar is not None:
+        _, pull = jax.vjp(lambda fl, xx, uu: _raw_cost(rebuild(fl), xx, uu, integrator, hockey), floats, x, u)
+        gf, gx_, gu_ = pull(rawbar)
+        grads, wx, wu = add(gf), wx + gx_, wu + gu_
+    if Kbar is not None:
+        _, pull = jax.vjp(lambda fl, xx, uu: _gains(rebuild(fl), xx, uu, Qr, Rr, Pr1, integrator, hockey),
+                          floats, x, u)
+        gf, gx_, gu_ = pull(Kbar)
+        grads, wx, wu = add(gf), wx + gx_, wu + gu_
+    if tbar is not None:
+        _, pull = jax.vjp(lambda fl: _grid(rebuild(fl)), floats)
+        grads = add(pull(tbar)[0])
+
+    ok = jnp.array(True)
+    if through_xi:
+        # the adjoint LQ: linear term −w̄, no affine terms; (ζ, ν) and its costate p
+        s = _lq_from_kkt(kd, -wx[:-1], -wu, -wx[-1])
+        zeta, nu, p, ok = s.z, s.v, s.p, s.ok
+    c = jnp.zeros((), x.dtype) if cbar is None else cbar
+
+    if through_xi or cbar is not None:
+        def phi(fl):
+            pr = rebuild(fl)
+            if not through_xi:
+                return c * _lagrangian(pr, x, u, lam, eps, delta, integrator, hockey)[0]
+            f = lambda xx, uu: _lagrangian(pr, xx, uu, lam, eps, delta, integrator, hockey)
+            (L, F), (dL, _) = jax.jvp(f, (x, u), (zeta, nu))
+            # θ̄ = c̄ ∂_θℒ − Mᵀ(ζ, ν) + Eᵀμ,  μ = −p
+            return c * L - dL - pr.x0 @ p[0] - jnp.sum(F * p[1:])
+
+        grads = add(jax.grad(phi)(floats))
+    good = _valid_factor(status, ok, strict)
+    return [g * good for g in grads]
+
+
+def _cot(a):
+    """An output cotangent, or None where it is a (symbolic or float0) zero."""
+    if a is None or isinstance(a, SymbolicZero) or getattr(a, "dtype", None) == jax.dtypes.float0:
+        return None
+    return a
+
+
+def solution_jvp(problem: Problem, solution: Solution, dproblem: Problem, *, options: Optional[Options] = None,
+                 strict: bool = True, gains: bool = False):
+    """Directional derivatives of the optimum ``solution`` of ``problem`` along ``dproblem``.
+
+    ``dproblem`` is a Problem of the same structure whose leaves are the tangent
+    ``(dx0, dT, dparams)`` (e.g. ``jax.tree.map(jnp.zeros_like, problem)`` with
+    one entry set).  One backward Riccati sweep and one forward rollout at the
+    given solution (no re-solve).  ``gains``: also differentiate ``K`` (a larger
+    program); without it the ``K`` entry is NaN.
+
+    Returns a dict with ``x (N+1, n)``, ``u (N, m)``, ``cost`` (by the envelope
+    theorem), ``raw_cost``, ``K``, ``t``.
+    """
+    st = _static_for(problem, (solution.x, solution.u), options, strict, gains)
+    n, m = solution.x.shape[-1], solution.u.shape[-1]
+    Qr, Rr, Pr1 = _weights(st.options, n, m)
+    dfl = _tangent_floats(problem, dproblem)
+    dx, du, dc, draw, dK, dt = _jvp_core(problem, solution.x, solution.u, solution.eps, solution.delta,
+                                         solution.status, dfl, Qr, Rr, Pr1, integrator=st.integrator,
+                                         hockey=st.hockey, strict=st.strict, gains=st.gains)
+    return dict(x=dx, u=du, cost=dc, raw_cost=draw, K=dK, t=dt)
+
+
+def solution_vjp(problem: Problem, solution: Solution, *, x=None, u=None, cost=None, raw_cost=None, K=None,
+                 t=None, options: Optional[Options] = None, strict: bool = True) -> Problem:
+    """Pull cotangents of a solution's outputs back to the problem's data.
+
+    Each keyword is a cotangent of the same shape as the output (``None``: zero).
+    One adjoint Riccati sweep (none when only ``cost`` is given: the envelope
+    theorem) and one ``jax.vjp`` of the Lagrangian's gradient, at the given
+    solution (no re-solve).  Returns a Problem of cotangents (integer leaves get
+    ``float0`` zeros).
+    """
+    st = _static_for(problem, (solution.x, solution.u), options, strict)
+    n, m = solution.x.shape[-1], solution.u.shape[-1]
+    Qr, Rr, Pr1 = _weights(st.options, n, m)
+    arr = lambda a, like: None if a is None else jnp.asarray(a, like.dtype)
+    g = _vjp_core(problem, solution.x, solution.u, solution.eps, solution.delta, solution.status,
+                  arr(x, solution.x), arr(u, solution.u), arr(cost, solution.cost),
+                  arr(raw_cost, solution.raw_cost), arr(K, solution.K), arr(t, solution.t), Qr, Rr, Pr1,
+                  integrator=st.integrator, hockey=st.hockey, strict=st.strict)
+    return _problem_cotangent(problem, g)
+
+
+# reverse mode ----------------------------------------------------------------------------------
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _solve_rev(st: _Static, problem, guess):
+    return solve(problem, guess, options=st.options)
+
+
+def _unwrap(tree):
+    return jax.tree.map(lambda a: a.value if isinstance(a, CustomVJPPrimal) else a, tree,
+                        is_leaf=lambda a: isinstance(a, CustomVJPPrimal))
+
+
+def _solve_rev_fwd(st, problem, guess):
+    problem, guess = _unwrap((problem, guess))
+    sol = solve(problem, guess, options=st.options)
+    return sol, (problem, guess, sol.x, sol.u, sol.eps, sol.delta, sol.status)
+
+
+def _solve_rev_bwd(st, res, sbar):
+    problem, guess, x, u, eps, delta, status = res
+    n, m = x.shape[-1], u.shape[-1]
+    Qr, Rr, Pr1 = _weights(st.options, n, m)
+    g = _vjp_core(problem, x, u, eps, delta, status, _cot(sbar.x), _cot(sbar.u), _cot(sbar.cost),
+                  _cot(sbar.raw_cost), _cot(sbar.K), _cot(sbar.t), Qr, Rr, Pr1,
+                  integrator=st.integrator, hockey=st.hockey, strict=st.strict)
+    return _problem_cotangent(problem, g), None  # the optimum does not depend on the guess
+
+
+_solve_rev.defvjp(_solve_rev_fwd, _solve_rev_bwd, symbolic_zeros=True)
+
+
+# forward mode ----------------------------------------------------------------------------------
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _solve_fwd(st: _Static, problem, guess):
+    return solve(problem, guess, options=st.options)
+
+
+@_solve_fwd.defjvp
+def _solve_fwd_jvp(st, primals, tangents):
+    problem, guess = primals
+    dproblem, _ = tangents
+    sol = solve(problem, guess, options=st.options)
+    n, m = sol.x.shape[-1], sol.u.shape[-1]
+    Qr, Rr, Pr1 = _weights(st.options, n, m)
+    dfl = _tangent_floats(problem, dproblem)
+    dx, du, dc, draw, dK, dt = _jvp_core(problem, sol.x, sol.u, sol.eps, sol.delta, sol.status, dfl,
+                                         Qr, Rr, Pr1, integrator=st.integrator, hockey=st.hockey,
+                                         strict=st.strict, gains=st.gains)
+    tan = jax.tree.map(_zero_cotangent, sol)
+    tan = _replace_solution(tan, x=dx, u=du, cost=dc, raw_cost=draw, K=dK, t=dt)
+    return sol, tan
+
+
+def _replace_solution(sol: Solution, **changes) -> Solution:
+    import dataclasses
+    return dataclasses.replace(sol, **changes)
+
+
+def _normalise_guess(guess):
+    """A guess as arrays only (a Solution becomes its (x, u) curve).
+
+    ``g + 0``: under a trace (``jit``, ``make_jaxpr``) a guess closed over as a
+    constant becomes a traced value, so that ``solve``'s eager finiteness check
+    (``bool(jnp.all(...))`` on a concrete array, which fails while tracing) is
+    skipped there; outside a trace it is the same concrete array, still checked.
+    """
+    if isinstance(guess, Solution):
+        guess = (guess.x, guess.u)
+    if isinstance(guess, list):
+        guess = tuple(guess)
+    return jax.tree.map(lambda a: jnp.asarray(a, dtype=jnp.float64) + 0.0, guess)
+
+
+def solve_differentiable(problem: Problem, guess=None, *, options: Optional[Options] = None,
+                         mode: str = "reverse", strict: bool = True, gains: bool = False) -> Solution:
+    """:func:`pronto_jax.solve`, differentiable with respect to the problem's data.
+
+    The forward pass is ``solve(problem, guess, options=options)`` unchanged.
+    Derivatives with respect to ``problem.x0``, ``problem.T`` and every float
+    array in ``problem.params`` come from implicit differentiation at the
+    optimum (one LQ sweep at the solution; see the module docstring):
+
+    * ``mode="reverse"`` (default): a ``jax.custom_vjp`` — ``jax.grad``,
+      ``jax.vjp``, ``jax.jacrev``.  The gradient of ``.cost`` alone uses the
+      envelope theorem (no sweep).
+    * ``mode="forward"``: a ``jax.custom_jvp`` — ``jax.jvp``, ``jax.jacfwd``
+      (one sweep per tangent direction).
+
+    Differentiable outputs: ``x``, ``u``, ``cost``, ``raw_cost``, ``K``, ``t``;
+    the rest (status, iterations, history, eps, delta) carry zero derivatives.
+    ``strict``: NaN derivatives when the solve did not converge or the optimum is
+    not a strict local minimum (some ``Quu`` not positive definite).
+    ``gains`` (forward mode only): also propagate tangents to ``K`` (a larger
+    program to compile); without it the tangent of ``K`` is NaN.  Reverse mode
+    differentiates ``K`` whenever its cotangent is not a symbolic zero.
+    Works under ``jit`` and ``vmap``.
+    """
+    guess = _normalise_guess(guess)
+    st = _static_for(problem, guess, options, strict, gains)
+    if mode == "reverse":
+        return _solve_rev(st, problem, guess)
+    if mode == "forward":
+        return _solve_fwd(st, problem, guess)
+    raise ValueError(f"mode: expected 'reverse' or 'forward', got {mode!r}")
