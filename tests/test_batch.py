@@ -1,0 +1,100 @@
+"""Batches of missions split over devices (pronto_jax.batch)."""
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pronto_jax as pj
+from pronto_jax.batch import pad_batch, stack_problems
+
+from problems import pendulum, pendulum_l
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+SCRIPT = textwrap.dedent("""
+    import json, sys
+    sys.path.insert(0, {here!r})
+    import jax, jax.numpy as jnp, numpy as np
+    import pronto_jax as pj
+    from pronto_jax import batch
+    from pronto_jax.sensitivity import solution_vjp
+    from problems import pendulum
+
+    probs = [pendulum(T=4.0 + 0.2 * i, N=60, constrained=True, damping=0.1 + 0.02 * i).replace(x0=[0.05 * i, 0.0])
+             for i in range(6)]
+    opts = pj.Options(tol=1e-12)
+    stacked = batch.stack_problems(probs)
+    sharded = batch.solve_batch(stacked, options=opts)                       # 6 padded to 8 over 4 devices
+    plain = jax.jit(jax.vmap(lambda p: pj.solve(p, options=opts)))(stacked)  # the unsharded vmap batch
+    from_list = batch.solve_batch(probs, options=opts)
+
+    # the layout: 8 rows, 2 on each of the 4 devices
+    padded = batch._place(batch.pad_batch(stacked, 8), batch.NamedSharding(
+        batch.Mesh(np.array(jax.devices()), (batch.AXIS,)), batch.PartitionSpec(batch.AXIS)))
+    shards = [s.data.shape[0] for s in padded.x0.addressable_shards]
+
+    # gradients through the sharded batch (implicit differentiation, envelope theorem)
+    def total(damping):
+        p = dict(stacked.params, damping=damping)
+        from pronto_jax.sensitivity import replace_data
+        return jnp.sum(batch.solve_batch(replace_data(stacked, params=p), options=opts, differentiable=True).cost)
+    g = jax.grad(total)(stacked.params["damping"])
+    g_ref = [float(solution_vjp(p, plain[i], cost=1.0, options=opts).params["damping"]) for i, p in enumerate(probs)]
+
+    print("RESULT" + json.dumps(dict(
+        devices=len(jax.devices()), shards=shards, batch=int(sharded.x.shape[0]),
+        status=[str(s) for s in sharded.status_name],
+        dx=float(jnp.max(jnp.abs(sharded.x - plain.x))), du=float(jnp.max(jnp.abs(sharded.u - plain.u))),
+        dcost=float(jnp.max(jnp.abs(sharded.cost - plain.cost))),
+        dlist=float(jnp.max(jnp.abs(from_list.x - plain.x))),
+        dgrad=float(np.max(np.abs(np.asarray(g) - np.asarray(g_ref)))), grad=np.asarray(g).tolist())))
+""")
+
+
+def test_sharded_batch_equals_vmap_batch_on_four_devices():
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = ("--xla_force_host_platform_device_count=4 --xla_cpu_multi_thread_eigen=false "
+                        "intra_op_parallelism_threads=1")
+    env["JAX_PLATFORMS"] = "cpu"
+    proc = subprocess.run([sys.executable, "-c", SCRIPT.format(here=HERE)], env=env, capture_output=True,
+                          text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT")][-1]
+    r = json.loads(line[len("RESULT"):])
+    assert r["devices"] == 4
+    assert r["shards"] == [2, 2, 2, 2]  # 6 problems padded to 8, two per device
+    assert r["batch"] == 6  # padding trimmed
+    assert r["status"] == ["converged"] * 6
+    assert r["dx"] <= 1e-10 and r["du"] <= 1e-10 and r["dcost"] <= 1e-10, r
+    assert r["dlist"] <= 1e-10, r
+    assert r["dgrad"] <= 1e-10 * max(1.0, max(abs(v) for v in r["grad"])), r
+
+
+def test_stack_problems_checks_the_static_part():
+    a, b = pendulum(N=20), pendulum(N=20, damping=0.3)
+    s = stack_problems([a, b])
+    assert s.x0.shape == (2, 2) and s.T.shape == (2,) and s.params["damping"].shape == (2,)
+    np.testing.assert_allclose(s.params["damping"], [0.1, 0.3])
+    with pytest.raises(ValueError, match=r"problems\[1\].*static part"):
+        stack_problems([a, pendulum(N=21)])
+    with pytest.raises(ValueError, match=r"problems\[1\].*static part"):
+        stack_problems([a, pendulum(N=20, constrained=True)])
+    other = pj.Problem(a.dynamics, lambda x, u, t, p: pendulum_l(x, u, t, p), a.terminal_cost, a.x0, a.T, 20,
+                       a.params, n_inputs=1)
+    with pytest.raises(ValueError, match=r"problems\[1\]"):
+        stack_problems([a, other])
+    with pytest.raises(ValueError, match="non-empty"):
+        stack_problems([])
+
+
+def test_pad_batch_repeats_the_last_problem():
+    s = stack_problems([pendulum(N=20, damping=d) for d in (0.1, 0.2, 0.3)])
+    p = pad_batch(s, 8)
+    assert p.x0.shape == (8, 2)
+    np.testing.assert_allclose(p.params["damping"], [0.1, 0.2, 0.3] + [0.3] * 5)
+    assert float(jnp.min(p.T)) > 0
