@@ -146,7 +146,7 @@ def mission_map(result, ax=None, *, hulls: int = 9, hull_scale: float = 1.0, cur
         ax.add_patch(Circle(o.center, o.clearance_radius, fill=False, edgecolor="tab:red", ls="--", lw=1.0,
                             gid="safety", label="safety distance" if j == 0 else "_safety", zorder=2))
     if m.waypoints:
-        wp = np.array([w.position for w in m.waypoints])
+        wp = np.array([way.position for way in m.waypoints])
         ax.scatter(wp[:, 0], wp[:, 1], marker="D", s=40, facecolor="none", edgecolor="k", zorder=4,
                    label="way-points", gid="waypoint")
     N1 = result.x.shape[1]
@@ -179,36 +179,52 @@ def mission_map(result, ax=None, *, hulls: int = 9, hull_scale: float = 1.0, cur
     ax.set_ylabel("y (m)")
     ax.set_title(_title(result) if title is None else title, fontsize=10)
     ax.grid(True, lw=0.3, alpha=0.5)
-    if legend and own:  # beside the map, where it hides nothing
-        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=8)
-    elif legend:
-        ax.legend(loc="best", fontsize=8, framealpha=0.8)
+    if legend:
+        handles, labels = ax.get_legend_handles_labels()
+        order = sorted(range(len(labels)), key=lambda k: labels[k] not in names)  # vehicles first
+        handles, labels = [handles[k] for k in order], [labels[k] for k in order]
+        if own:  # beside the map, where it hides nothing
+            ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=8)
+        else:
+            ax.legend(handles, labels, loc="best", fontsize=8, framealpha=0.8)
     return fig
 
 
 def propeller_speeds(result, ax=None):
     """Port and starboard propeller speeds (rps) against t (s), held on each interval,
-    with horizontal limit lines (``gid="limit"``) at n_min and n_max (1 and 75 rps)."""
-    fig, ax = _figure(ax)
+    with horizontal limit lines (``gid="limit"``) at n_min and n_max (1 and 75 rps).
+
+    On a new figure each vehicle gets its own axes (stacked, sharing t); on ``ax``
+    every vehicle is drawn on that one axes."""
     m = result.mission
+    V = m.n_vehicles
+    if ax is None:
+        fig = Figure(figsize=(7.0, 4.5 if V == 1 else 1.0 + 2.2 * V), layout="constrained")
+        FigureCanvasAgg(fig)
+        axes = list(np.atleast_1d(fig.subplots(V, 1, sharex=True, squeeze=False)[:, 0]))
+    else:
+        fig, axes = ax.figure, [ax] * V
     t = np.asarray(result.t)
-    for i, name in enumerate(vehicle_names(m)):
+    names = vehicle_names(m)
+    for i, name in enumerate(names):
+        a = axes[i]
         u = np.asarray(result.u[i])
         ue = np.concatenate([u, u[-1:]], axis=0)
-        ax.step(t, ue[:, medusa.INPS], where="post", color=_color(i), lw=1.2, label=f"{name} n_ps (port)",
-                gid="propeller")
-        ax.step(t, ue[:, medusa.INSB], where="post", color=_color(i), lw=1.2, ls="--",
-                label=f"{name} n_sb (starboard)", gid="propeller")
-    limits = sorted({float(np.asarray(getattr(v.params, k))) for v in m.vehicles for k in ("n_min", "n_max")})
-    for k, n in enumerate(limits):
-        ax.axhline(n, color="tab:red", lw=1.0, ls=":", gid="limit", label="limits" if k == 0 else "_limit")
-    _mark_legs(ax, result)
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("propeller speed (rps)")
-    ax.set_title(f"{m.name}: propeller speeds", fontsize=10)
-    ax.set_xlim(t[0], t[-1])
-    ax.grid(True, lw=0.3, alpha=0.5)
-    ax.legend(loc="best", fontsize=8)
+        a.step(t, ue[:, medusa.INPS], where="post", color=_color(i), lw=1.2, label=f"{name} n_ps (port)",
+               gid="propeller")
+        a.step(t, ue[:, medusa.INSB], where="post", color=_color(i), lw=1.2, ls="--",
+               label=f"{name} n_sb (starboard)", gid="propeller")
+    for a in dict.fromkeys(axes):  # each distinct axes once
+        limits = sorted({float(np.asarray(getattr(v.params, k))) for v in m.vehicles for k in ("n_min", "n_max")})
+        for k, n in enumerate(limits):
+            a.axhline(n, color="tab:red", lw=1.0, ls=":", gid="limit", label="limits" if k == 0 else "_limit")
+        _mark_legs(a, result)
+        a.set_ylabel("propeller speed (rps)")
+        a.set_xlim(t[0], t[-1])
+        a.grid(True, lw=0.3, alpha=0.5)
+        a.legend(loc="best", fontsize=8)
+    axes[-1].set_xlabel("t (s)")
+    axes[0].set_title(f"{m.name}: propeller speeds", fontsize=10)
     return fig
 
 
