@@ -98,3 +98,49 @@ def test_pad_batch_repeats_the_last_problem():
     assert p.x0.shape == (8, 2)
     np.testing.assert_allclose(p.params["damping"], [0.1, 0.2, 0.3] + [0.3] * 5)
     assert float(jnp.min(p.T)) > 0
+
+
+MULTIHOST = textwrap.dedent("""
+    import json, os, sys
+    pid, port = int(sys.argv[1]), int(sys.argv[2])
+    sys.path.insert(0, {here!r})
+    import jax
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(coordinator_address=f"localhost:{{port}}", num_processes=2, process_id=pid)
+    import numpy as np
+    import pronto_jax as pj
+    from pronto_jax import batch
+    from problems import pendulum
+    probs = [pendulum(T=4.0 + 0.2 * i, N=60, constrained=True, damping=0.1 + 0.02 * i).replace(x0=[0.05 * i, 0.0])
+             for i in range(6)]
+    sols = batch.solve_batch(probs, options=pj.Options(tol=1e-12))   # the same call as on one machine
+    one = pj.solve(probs[5], options=pj.Options(tol=1e-12))
+    print("RESULT" + json.dumps(dict(processes=jax.process_count(), devices=len(jax.devices()),
+                                     local=len(jax.local_devices()), shape=list(np.shape(sols.x)),
+                                     status=[str(s) for s in sols.status_name],
+                                     dx=float(np.max(np.abs(np.asarray(sols.x)[5] - np.asarray(one.x)))))))
+""")
+
+
+@pytest.mark.slow
+def test_two_processes_through_jax_distributed():
+    """Two processes of two CPU devices each (jax.distributed on localhost): every process gets the batch."""
+    import socket
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        port = s.getsockname()[1]
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = ("--xla_force_host_platform_device_count=2 --xla_cpu_multi_thread_eigen=false "
+                        "intra_op_parallelism_threads=1")
+    env["JAX_PLATFORMS"] = "cpu"
+    script = MULTIHOST.format(here=HERE)
+    procs = [subprocess.Popen([sys.executable, "-c", script, str(i), str(port)], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for i in range(2)]
+    outs = [p.communicate(timeout=900) for p in procs]
+    for p, (out, err) in zip(procs, outs):
+        assert p.returncode == 0, err[-4000:]
+    for out, _ in outs:
+        r = json.loads([ln for ln in out.splitlines() if ln.startswith("RESULT")][-1][len("RESULT"):])
+        assert r["processes"] == 2 and r["devices"] == 4 and r["local"] == 2
+        assert r["shape"] == [6, 61, 2] and r["status"] == ["converged"] * 6
+        assert r["dx"] <= 1e-10
