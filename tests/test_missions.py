@@ -96,3 +96,13 @@ def test_example4_formation_square():
     assert res.valid, res.message
     assert res.min_vehicle_separation_m >= 3.0 and res.min_vehicle_separation_resim_m >= 3.0
     assert abs(res.T - sum(leg.T for leg in res.legs)) < 1e-9
+    # the formation holds on the straight first leg (followers start at their places)
+    import jax.numpy as jnp
+    from pronto_jax.missions import build
+    m = examples.example4()
+    leg = res.legs[0]
+    for k in range(0, leg.x.shape[1], 10):
+        target = np.asarray(build.formation_targets(jnp.asarray(leg.x[:, k]), jnp.asarray(m.formation.offsets), 0))
+        assert np.linalg.norm(leg.x[1:, k, :2] - target[1:], axis=1).max() < 0.1
+    # every leg ends with the followers at their places (valid: within 0.5 m)
+    assert all(np.all(leg.terminal_position_error_m <= 0.5) for leg in res.legs)
