@@ -30,6 +30,13 @@ def _vec(name, value, size):
     return tuple(float(v) for v in a)
 
 
+def _items(name, value, what):
+    """``value`` as a tuple; a single object or a non-iterable is a ValueError naming ``name``."""
+    if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__iter__"):
+        raise ValueError(f"{name}: expected a sequence of {what}, got {type(value).__name__}")
+    return tuple(value)
+
+
 def _number(name, value, *, positive=False, nonnegative=False):
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ValueError(f"{name}: expected a number, got {value!r}")
@@ -101,7 +108,7 @@ class Formation:
         if isinstance(self.leader, bool) or not isinstance(self.leader, (int, np.integer)) or self.leader < 0:
             raise ValueError(f"formation leader: expected a vehicle index >= 0, got {self.leader!r}")
         offs = []
-        for i, o in enumerate(self.offsets):
+        for i, o in enumerate(_items("formation offsets", self.offsets, "(x_b, y_b) pairs")):
             offs.append((0.0, 0.0) if o is None else _vec(f"formation offsets[{i}]", o, 2))
         object.__setattr__(self, "offsets", tuple(offs))
         object.__setattr__(self, "weight", _number("formation weight", self.weight, nonnegative=True))
@@ -194,7 +201,7 @@ class Mission:
     name: str = "mission"
 
     def __post_init__(self):
-        vehicles = tuple(self.vehicles)
+        vehicles = _items("vehicles", self.vehicles, "Vehicle objects")
         if not vehicles or not all(isinstance(v, Vehicle) for v in vehicles):
             raise ValueError("vehicles: expected at least one Vehicle")
         object.__setattr__(self, "vehicles", vehicles)
@@ -215,11 +222,11 @@ class Mission:
             raise ValueError("T_bounds: a time mission needs T_bounds = [lo, hi] (s)")
         if not isinstance(self.current, Current):
             raise ValueError(f"current: expected a pronto_jax.currents.Current, got {type(self.current).__name__}")
-        obstacles = tuple(self.obstacles)
+        obstacles = _items("obstacles", self.obstacles, "Obstacle objects")
         if not all(isinstance(o, Obstacle) for o in obstacles):
             raise ValueError("obstacles: expected Obstacle objects")
         object.__setattr__(self, "obstacles", obstacles)
-        waypoints = tuple(self.waypoints)
+        waypoints = _items("waypoints", self.waypoints, "Waypoint objects")
         if not all(isinstance(w, Waypoint) for w in waypoints):
             raise ValueError("waypoints: expected Waypoint objects")
         object.__setattr__(self, "waypoints", waypoints)
