@@ -35,9 +35,10 @@ and its costate p, then
 
     θ̄ = −∇_θ [ ⟨∇_ξ ℒ(ξ*; θ), (ζ, ν)⟩ + ⟨x0(θ), p_0⟩ + Σ_k ⟨F_k(θ), p_{k+1}⟩ ]
 
-(one ``jax.vjp`` of the Lagrangian's gradient).  The optimal cost needs no LQ
-at all (envelope theorem): ``dJ*/dθ = ∂_θ ℒ(ξ*, λ; θ)``; when only the cost
-carries a cotangent the LQ sweep is skipped (a ``lax.cond``).
+(one ``jax.grad`` over θ of a ``jax.jvp`` over ξ of the Lagrangian).  The
+optimal cost needs no LQ at all (envelope theorem): ``dJ*/dθ = ∂_θ ℒ(ξ*, λ; θ)``;
+the reverse rule sees which outputs carry cotangents (``symbolic_zeros``) and
+compiles a backward pass without Hessians or sweep when only the cost does.
 
 Other outputs: ``raw_cost`` (the cost without the barrier), the gains ``K``
 and the grid ``t`` are smooth functions of (ξ*, θ) and are differentiated by
@@ -70,7 +71,7 @@ from .options import Options
 from .problem import Problem, _as_data
 from .regulator import regulator
 from .solution import CONVERGED, INFEASIBLE, Solution
-from .solver import _parse_guess, discretization, solve
+from .solver import discretization, solve
 
 __all__ = ["solve_differentiable", "solution_jvp", "solution_vjp", "replace_data", "lq_affine", "LQSolution",
            "kkt_data", "KKTData"]
@@ -254,17 +255,20 @@ def _zero_cotangent(a):
     return jnp.zeros_like(a) if _is_float(a) else _float0_like(a)
 
 
-def _problem_cotangent(problem: Problem, float_grads, scale=1.0):
+def _problem_cotangent(problem: Problem, float_grads):
     _, _, mask, treedef, leaves = _split(problem)
     it = iter(float_grads)
-    out = [next(it) * scale if f else _float0_like(a) for a, f in zip(leaves, mask)]
+    out = [next(it) if f else _float0_like(a) for a, f in zip(leaves, mask)]
     return jax.tree.unflatten(treedef, out)
 
 
 def _tangent_floats(problem: Problem, dproblem: Problem):
     """The float leaves of a tangent Problem (float0 / None tangents become zeros)."""
     leaves, _ = jax.tree.flatten(problem)
-    dleaves = jax.tree.leaves(dproblem)
+    dleaves = jax.tree.flatten(dproblem, is_leaf=lambda a: a is None)[0]
+    if len(dleaves) != len(leaves):
+        raise ValueError("dproblem: expected a tangent of the same structure as the problem "
+                         "(e.g. jax.tree.map(jnp.zeros_like, problem) with some entries set)")
     out = []
     for a, da in zip(leaves, dleaves):
         if not _is_float(a):
@@ -290,10 +294,22 @@ def _static_for(problem: Problem, guess, options: Optional[Options], strict: boo
         raise ValueError(f"options: expected a pronto_jax.Options, got {type(options).__name__}")
     if not isinstance(problem, Problem):
         raise ValueError(f"problem: expected a pronto_jax.Problem, got {type(problem).__name__}")
-    _, _, _, m = _parse_guess(problem, guess)
-    k = problem.check_shapes(m)
+    k = problem.check_shapes(_input_dim(problem, guess))
     hockey = tuple(bool(b) for b in problem.hockey_mask(k)) if k else ()
     return _Static(options, options.integrator, hockey, bool(strict), bool(gains))
+
+
+def _input_dim(problem: Problem, guess) -> int:
+    """``m`` from the guess (or the problem's ``n_inputs``); shapes only, so it is trace-safe."""
+    if guess is None:
+        if problem.n_inputs is None:
+            raise ValueError("guess: no guess given and the problem has no n_inputs; pass one of them")
+        return problem.n_inputs
+    u = guess[1] if isinstance(guess, tuple) and len(guess) == 2 else guess
+    shape = np.shape(u)
+    if len(shape) != 2:
+        raise ValueError(f"guess: expected inputs u (N, m), a pair (x, u) or a Solution; got inputs of shape {shape}")
+    return int(shape[-1])
 
 
 def _weights(options: Options, n: int, m: int):
