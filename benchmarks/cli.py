@@ -157,11 +157,23 @@ class ProntoCache:
         return c, s, True
 
 
+#: A measurement stops repeating once its warm calls have taken this long (``--budget``).
+BUDGET_S = [120.0]
+
+
+def enough(times) -> bool:
+    """Whether the repeats so far exceed the time budget of one measurement."""
+    return sum(times) >= BUDGET_S[0]
+
+
 def time_calls(fn, repeats):
-    """``(wall times, CPU times, last output)`` of ``repeats`` calls of ``fn``."""
+    """``(wall times, CPU times, last output)`` of ``repeats`` calls of ``fn`` (fewer when
+    they exceed the budget; at least one)."""
     import jax
     times, cpu, out = [], [], None
     for _ in range(max(1, repeats)):
+        if times and enough(times):
+            break
         t0, c0 = time.perf_counter(), time.process_time()
         out = jax.block_until_ready(fn())
         times.append(time.perf_counter() - t0)
@@ -216,7 +228,7 @@ def bench_energy_case(case, *, N, repeats, cache, hard=True, first_order="lbfgs"
     mis, prob, g, opts, x0, goals = case.problem(N)
     _log(f"{case.name}: N={prob.N}, T={float(prob.T):.3f}: PRONTO (compile + {repeats} warm solves)")
     pr, sol = run_pronto_cached(cache, prob, g, opts, repeats)
-    runs = [pr]
+    runs, failed = [pr], []
     eps, delta = pr.extra["eps"], pr.extra["delta"]
     ie_run = None
     out = dict(name=case.name, kind="energy", description=case.description, N=prob.N, T=float(prob.T),
@@ -226,25 +238,31 @@ def bench_energy_case(case, *, N, repeats, cache, hard=True, first_order="lbfgs"
     if ipopt:
         _log(f"{case.name}: IPOPT barrier (eps={eps:g}, delta={delta:g})")
         ib, peer = peers.run_ipopt(mis, prob, g, mode="barrier", eps=eps, delta=delta, repeats=repeats,
-                                   x0=x0, goals=goals, objective="energy")
+                                   x0=x0, goals=goals, objective="energy", budget_s=BUDGET_S[0])
         runs.append(ib)
         ie_run = ib
         if hard:
             _log(f"{case.name}: IPOPT hard constraints")
-            ih, _ = peers.run_ipopt(mis, prob, g, mode="hard", repeats=repeats, x0=x0, goals=goals,
-                                    objective="energy")
-            runs.append(ih)
+            try:
+                ih, _ = peers.run_ipopt(mis, prob, g, mode="hard", repeats=repeats, x0=x0, goals=goals,
+                                        objective="energy", budget_s=BUDGET_S[0])
+                runs.append(ih)
+            except Exception as err:  # report, never abort the whole benchmark
+                failed.append(dict(solver="ipopt-hard", problem="hard", error=repr(err)))
     if first_order and first_order != "none":
         _log(f"{case.name}: optax {first_order} single shooting ({first_order_iters} iterations at most)")
-        runs.append(peers.run_first_order(prob, g[1], opts, method=first_order, max_iter=first_order_iters,
-                                          repeats=1))
+        try:
+            runs.append(peers.run_first_order(prob, g[1], opts, method=first_order, max_iter=first_order_iters,
+                                              repeats=1))
+        except Exception as err:
+            failed.append(dict(solver=f"optax-{first_order}", problem="barrier", error=repr(err)))
     entries = [solver_entry(r, prob) for r in runs]
     bar = [e["cost"] for e in entries if e["problem"] == "barrier" and e["cost"] is not None]
     best = min(bar) if bar else None
     for e in entries:
         if e["problem"] == "barrier":
             e["rel_diff_best"] = _rel(e["cost"], best)
-    out["solvers"] = {e["solver"]: e for e in entries}
+    out["solvers"] = {e["solver"]: e for e in entries + failed}
     out["best_cost"] = best
     out["pronto_vs_ipopt_rel_diff"] = None
     out["objective_check_rel_diff"] = None
@@ -316,6 +334,8 @@ def bench_time_case(case, *, repeats, N=None, ipopt=True) -> dict:
     first = time.perf_counter() - t0
     times, cpu = [], []
     for _ in range(max(1, repeats)):
+        if times and enough(times + [first]):
+            break
         t0, c0 = time.perf_counter(), time.process_time()
         res = plan.solve_time(mis)
         times.append(time.perf_counter() - t0)
@@ -369,6 +389,8 @@ def _ipopt_min_time(mis, repeats, T_guess=25.0):
     gx, gu = (np.asarray(a) for a in build.guess(mis, T_guess))
     times, cpu, res = [], [], None
     for _ in range(max(1, repeats)):
+        if times and enough(times):
+            break
         c0 = time.process_time()
         res = peer.solve(T=T_guess, x_guess=gx, u_guess=gu)
         times.append(res.solve_seconds)
@@ -403,7 +425,7 @@ def scaling_N(Ns, *, repeats, cache, ipopt=True) -> list:
         if ipopt:
             _log(f"scaling N={N}: IPOPT barrier")
             ib, _ = peers.run_ipopt(mis, prob, g, mode="barrier", eps=pr.extra["eps"], delta=pr.extra["delta"],
-                                    repeats=repeats, objective="energy")
+                                    repeats=repeats, objective="energy", budget_s=BUDGET_S[0])
             row.update(ipopt_setup_s=_f(ib.setup_seconds), ipopt_warm_median_s=_f(ib.warm["median"]),
                        ipopt_warm_cpu_s=_f(ib.warm["cpu_median"]), ipopt_iterations=ib.iterations,
                        rel_diff=_rel(pr.cost, ib.cost), ipopt_over_pronto=_f(ib.warm["median"] / w["median"]),
@@ -431,7 +453,7 @@ def scaling_vehicles(Vs, *, N, repeats, cache, ipopt=True) -> list:
         if ipopt:
             _log(f"scaling vehicles V={V}: IPOPT barrier")
             ib, _ = peers.run_ipopt(mis, prob, g, mode="barrier", eps=pr.extra["eps"], delta=pr.extra["delta"],
-                                    repeats=repeats, objective="energy")
+                                    repeats=repeats, objective="energy", budget_s=BUDGET_S[0])
             row.update(ipopt_setup_s=_f(ib.setup_seconds), ipopt_warm_median_s=_f(ib.warm["median"]),
                        ipopt_warm_cpu_s=_f(ib.warm["cpu_median"]), ipopt_iterations=ib.iterations,
                        rel_diff=_rel(pr.cost, ib.cost), ipopt_over_pronto=_f(ib.warm["median"] / w["median"]),
@@ -605,7 +627,8 @@ def markdown(res) -> str:
     for name, c in res["cases"].items():
         for s in c["solvers"].values():
             if "error" in s:
-                rows.append([name, s["solver"], "error", "", "", "", "", "", "", s["error"][:60]])
+                rows.append([name, s["solver"], s.get("problem", ""), "", "", "", "", "", "", "",
+                             "error: " + s["error"][:80]])
                 continue
             warm = f"{_g(s['warm_median_s'])} ({_g(s['warm_min_s'])}–{_g(s['warm_max_s'])})"
             cost = _g(s["cost"], ".10g") if c["kind"] == "energy" else f"T = {_g(s['cost'], '.4g')} s"
@@ -678,13 +701,12 @@ def markdown(res) -> str:
                 "with verification, two PNGs)", "",
                 _table(["persistent cache", "wall s", "import s", "compile s", "solve s", "plotted at s", "rc"], rows),
                 ""]
-    if res.get("profile"):
-        p = res["profile"]
+    for p in res.get("profile") or []:
         ms = {k: v * 1e3 for k, v in p["pieces_s"].items()}
         cs = p.get("pieces_compile_s", {})
         rows = [[k, _g(ms[k]), _g(cs.get(k))] for k in ms]
-        out += [f"## Profile of one PRONTO solve (Example 1 energy, N = {p['N']}; CPU time; "
-                f"each piece compiled and timed alone at the solution)", "",
+        out += [f"## Profile of one PRONTO solve ({p['case']}, N = {p['N']}, n = {p['n_states']}, "
+                f"m = {p['n_inputs']}; CPU time; each piece compiled and timed alone at the solution)", "",
                 f"- solve: {p['iterations']} iterations ({p['gauss_newton_iterations']} Gauss-Newton, "
                 f"{p['first_order_iterations']} first-order fallbacks), {p['trials']} line-search trials; "
                 f"warm {p['warm_cpu_s']:.3g} s CPU; compile: trace + lower {p['trace_lower_s']:.3g} s, "
@@ -693,6 +715,8 @@ def markdown(res) -> str:
                 f"{100 * p['model_fraction']:.0f} % of the warm solve (step data {100 * p['step_data_fraction']:.0f} %, "
                 f"line search {100 * p['trial_fraction']:.0f} %)", "",
                 _table(["piece", "ms per call", "compile s (alone)"], rows), ""]
+    if res.get("errors"):
+        out += ["## Errors", ""] + [f"- {e['part']}: `{e['error'][:300]}`" for e in res["errors"]] + [""]
     if res.get("targets"):
         rows = [[t["name"], t["target"], _g(t["measured"]), {True: "met", False: "missed", None: "—"}[t["met"]],
                  t["detail"]] for t in res["targets"]]
@@ -731,9 +755,13 @@ def parse_args(argv):
     ap.add_argument("--batch-N", type=int, default=500, help="N of the batched T sweep (default 500)")
     ap.add_argument("--no-scaling-ipopt", action="store_true", help="PRONTO only in the scaling studies")
     ap.add_argument("--no-startup", action="store_true", help="skip the process start-up measurement")
+    ap.add_argument("--budget", type=float, default=120.0,
+                    help="stop repeating a measurement after this many seconds of warm calls (default 120)")
     ap.add_argument("--no-profile", action="store_true",
                     help="skip timing the pieces of a PRONTO iteration (pronto_bench.profile)")
-    ap.add_argument("--profile-N", type=int, default=500, help="N of the profile (default 500)")
+    ap.add_argument("--profile-N", type=int, default=500, help="N of the Example 1 profile (default 500)")
+    ap.add_argument("--profile-vehicles", type=int, default=8,
+                    help="also profile the row of this many vehicles at --vehicles-N (0: no; default 8)")
     ap.add_argument("--persistent-cache", action="store_true",
                     help="keep pronto_jax's persistent compilation cache on (compile times then not cold)")
     return ap.parse_args(argv)
@@ -742,6 +770,7 @@ def parse_args(argv):
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parse_args(argv)
+    BUDGET_S[0] = float(args.budget)
     t_start = time.perf_counter()
     if not args.persistent_cache:
         os.environ["PRONTO_JAX_CACHE"] = "off"  # read when pronto_jax is first imported
@@ -771,23 +800,48 @@ def main(argv=None) -> int:
                cases={}, scaling={}, targets=[])
     _log(f"load: {res['meta']['machine']['uptime']}")
     cache = ProntoCache()
+    errors = res["errors"] = []
+
+    def guarded(label, fn):
+        try:
+            return fn()
+        except Exception as err:  # one broken part must not lose the rest of a long run
+            import traceback
+            _log(f"{label}: FAILED {err!r}")
+            errors.append(dict(part=label, error=repr(err), traceback=traceback.format_exc()[-3000:]))
+            return None
+
     for name in names:
         case = cases_mod.CASES[name]
         if isinstance(case, cases_mod.EnergyCase):
-            res["cases"][name] = bench_energy_case(case, N=N_case, repeats=repeats, cache=cache, hard=hard,
-                                                   first_order=first_order, first_order_iters=args.first_order_iters)
+            r = guarded(name, lambda: bench_energy_case(
+                case, N=N_case, repeats=repeats, cache=cache, hard=hard, first_order=first_order,
+                first_order_iters=args.first_order_iters))
         else:
-            res["cases"][name] = bench_time_case(case, repeats=repeats, N=N_case)
+            r = guarded(name, lambda: bench_time_case(case, repeats=repeats, N=N_case))
+        if r is not None:
+            res["cases"][name] = r
     if scaling:
-        res["scaling"]["N"] = scaling_N(Ns, repeats=repeats, cache=cache, ipopt=scaling_ipopt)
-        res["scaling"]["vehicles"] = scaling_vehicles(Vs, N=V_N, repeats=repeats, cache=cache, ipopt=scaling_ipopt)
-        res["scaling"]["batch"] = scaling_batch(Bs, N=B_N, repeats=repeats, cache=cache)
+        for key, fn in (("N", lambda: scaling_N(Ns, repeats=repeats, cache=cache, ipopt=scaling_ipopt)),
+                        ("vehicles", lambda: scaling_vehicles(Vs, N=V_N, repeats=repeats, cache=cache,
+                                                              ipopt=scaling_ipopt)),
+                        ("batch", lambda: scaling_batch(Bs, N=B_N, repeats=repeats, cache=cache))):
+            r = guarded(f"scaling {key}", fn)
+            if r is not None:
+                res["scaling"][key] = r
     if not args.no_profile and not q:
         from . import profile as profile_mod
         _log(f"profile: the pieces of a PRONTO iteration (Example 1 energy, N={args.profile_N})")
-        res["profile"] = profile_mod.profile(args.profile_N, repeats=repeats)
+        res["profile"] = [p for p in [guarded("profile", lambda: profile_mod.profile(args.profile_N, repeats=repeats))]
+                          if p is not None]
+        if args.profile_vehicles:
+            _log(f"profile: row of {args.profile_vehicles} vehicles, N={V_N}")
+            p = guarded("profile vehicles", lambda: profile_mod.profile(V_N, repeats=repeats,
+                                                                          vehicles=args.profile_vehicles))
+            if p is not None:
+                res["profile"].append(p)
     if do_startup:
-        res["startup"] = startup()
+        res["startup"] = guarded("startup", startup)
     res["targets"] = targets(res)
     res["meta"]["total_seconds"] = time.perf_counter() - t_start
     res["meta"]["uptime_end"] = machine()["uptime"]

@@ -204,8 +204,9 @@ def ipopt_peer(mission, problem, *, mode="barrier", eps=None, delta=None, x0=Non
 
 def run_ipopt(mission, problem, guess, *, mode="barrier", eps=None, delta=None, repeats: int = 3,
               x0=None, goals=None, objective=None, tol=1e-10, max_iter=3000, integrator="rk4",
-              ipopt_options=None) -> tuple[SolverRun, IpoptPeer]:
-    """Build the IPOPT peer (timed) and solve ``repeats`` times from the guess curve."""
+              ipopt_options=None, budget_s: float = math.inf) -> tuple[SolverRun, IpoptPeer]:
+    """Build the IPOPT peer (timed) and solve ``repeats`` times from the guess curve (fewer
+    once the solves have taken ``budget_s``)."""
     t0 = time.perf_counter()
     peer = ipopt_peer(mission, problem, mode=mode, eps=eps, delta=delta, x0=x0, goals=goals,
                       objective=objective, tol=tol, max_iter=max_iter, integrator=integrator,
@@ -214,6 +215,8 @@ def run_ipopt(mission, problem, guess, *, mode="barrier", eps=None, delta=None, 
     xg, ug = (np.asarray(a) for a in guess)
     times, cpu, res = [], [], None
     for _ in range(max(1, repeats)):
+        if times and sum(times) >= budget_s:
+            break
         c0 = time.process_time()
         res = peer.solve(x_guess=xg, u_guess=ug)
         cpu.append(time.process_time() - c0)

@@ -1,7 +1,7 @@
 """Where PRONTO's time goes: the pieces of one Newton iteration, each jitted and timed alone.
 
-``pronto-bench --profile`` (or ``python -m pronto_bench.profile [N]``) solves Example 1
-(energy, T = 33 s), then at its solution times, each as its own compiled function
+``pronto-bench`` (full run; or ``python -m pronto_bench.profile [N [V]]``) solves Example 1
+(energy, T = 33 s) or a row of V vehicles, then at its solution times, each as its own compiled function
 (median of many calls):
 
 * ``linearize``       A, B and the RK stages over the grid (vmap of ``rk_linearize``)
@@ -51,7 +51,9 @@ def _time(fn, *args, repeats=30, min_time=0.3, name=None):
     return statistics.median(ts)
 
 
-def profile(N: int = 500, repeats: int = 3) -> dict:
+def profile(N: int = 500, repeats: int = 3, vehicles: int = 0) -> dict:
+    """Profile Example 1 energy at ``N`` (``vehicles=0``) or the row of ``vehicles`` Medusas
+    (:func:`pronto_bench.cases.row_mission`)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -64,7 +66,14 @@ def profile(N: int = 500, repeats: int = 3) -> dict:
 
     from . import cases, peers
 
-    mis, prob, g, opts, _, _ = cases.CASES["example1-energy"].problem(N)
+    if vehicles:
+        from pronto_jax.missions import build
+        mis = cases.row_mission(vehicles, N=N)
+        prob, g, opts = build.build_problem(mis), build.guess(mis, mis.T), build.options(mis)
+        label = f"row of {vehicles} vehicles"
+    else:
+        mis, prob, g, opts, _, _ = cases.CASES["example1-energy"].problem(N)
+        label = "example1-energy"
     fn = jax.jit(lambda p, gg: pj.solve(p, gg, options=opts))
     t0 = time.perf_counter()
     low = fn.lower(prob, g)
@@ -170,7 +179,7 @@ def profile(N: int = 500, repeats: int = 3) -> dict:
     # a first-order fallback two; every line-search trial a projection + cost
     fallbacks = (n_gn + 2 * n_fo) * pieces["lq"]
     model = it * pieces["step_data"] + fallbacks + trials * pieces["trial"]
-    return dict(N=N, iterations=it, trials=trials, warm_cpu_s=warm_med, warm_wall_s=warm, warm_cpu_all_s=warm_cpu,
+    return dict(case=label, N=N, n_states=prob.n_states, n_inputs=prob.n_inputs, iterations=it, trials=trials, warm_cpu_s=warm_med, warm_wall_s=warm, warm_cpu_all_s=warm_cpu,
                 trace_lower_s=t1 - t0, xla_compile_s=t2 - t1, pieces_s=pieces, pieces_compile_s=dict(COMPILE),
                 hlo_ops=_hlo_ops(comp), lq_variant_rel_diff=lq_variant_max_diff,
                 gauss_newton_iterations=n_gn, first_order_iterations=n_fo, fallback_s=fallbacks,
@@ -260,9 +269,10 @@ def main(argv=None) -> int:
     import json
     argv = sys.argv[1:] if argv is None else argv
     N = int(argv[0]) if argv else 500
+    V = int(argv[1]) if len(argv) > 1 else 0
     import os
     os.environ.setdefault("PRONTO_JAX_CACHE", "off")
-    print(json.dumps(profile(N), indent=1))
+    print(json.dumps(profile(N, vehicles=V), indent=1))
     return 0
 
 
