@@ -42,7 +42,10 @@ from .options import Options  # noqa: E402
 from .problem import Problem  # noqa: E402
 from .solution import STATUS_NAMES, History, Solution, status_name  # noqa: E402
 from .solver import solve  # noqa: E402
+from .sensitivity import solve_differentiable  # noqa: E402
+from .batch import solve_batch, stack_problems  # noqa: E402
 
-__all__ = ["Problem", "Options", "Solution", "History", "solve", "barrier", "hockey_stick",
+__all__ = ["Problem", "Options", "Solution", "History", "solve", "solve_differentiable",
+           "solve_batch", "stack_problems", "barrier", "hockey_stick",
            "RK4", "INTEGRATORS", "STATUS_NAMES", "status_name"]
 __version__ = "0.1.0"

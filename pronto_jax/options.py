@@ -27,6 +27,9 @@ class Options:
     ``barrier_stages`` stages (an optax exponential-decay schedule), each stage
     warm-started from the last. The optimum is that of the final ``eps_end``,
     ``delta_end`` barrier problem.
+        first_stage: the continuation stage to start from (0, the default: the
+            first; −1: the last — for a warm start from a converged solution of a
+            nearby problem, e.g. in an outer optimisation loop or a re-plan).
         divergence_threshold: an iterate with ``|x| >`` this is treated as diverged.
         integrator: "rk4" (default), "tsit5", "heun", "euler" or a diffrax.AbstractERK.
     """
@@ -45,6 +48,7 @@ class Options:
     delta_start: float = 0.5
     delta_end: float = 1e-2
     barrier_stages: int = 4
+    first_stage: int = 0
     divergence_threshold: float = 1e10
     integrator: Any = "rk4"
 
@@ -64,6 +68,10 @@ class Options:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"Options.{name}: expected a positive integer, got {v!r}")
+        if isinstance(self.first_stage, bool) or not isinstance(self.first_stage, (int, np.integer)) \
+                or not -self.barrier_stages <= self.first_stage < self.barrier_stages:
+            raise ValueError(f"Options.first_stage: expected an integer in [-{self.barrier_stages}, "
+                             f"{self.barrier_stages - 1}], got {self.first_stage!r}")
         discretize.tableau(self.integrator)  # validates the integrator
 
     def replace(self, **changes) -> "Options":

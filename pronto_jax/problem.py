@@ -89,7 +89,7 @@ class Problem:
             raise ValueError(f"x0: expected a 1-D array of floats, got {x0!r}") from err
         if x0.ndim != 1 or x0.shape[0] < 1:
             raise ValueError(f"x0: expected a 1-D array (n,), got shape {x0.shape}")
-        if _is_concrete(x0) and not bool(jnp.all(jnp.isfinite(x0))):
+        if _is_concrete(x0) and not np.all(np.isfinite(np.asarray(x0))):
             raise ValueError(f"x0: expected finite values, got {np.asarray(x0)}")
         try:
             T = jnp.asarray(T, dtype=jnp.float64)
@@ -97,7 +97,7 @@ class Problem:
             raise ValueError(f"T: expected a positive number of seconds, got {T!r}") from err
         if T.ndim != 0:
             raise ValueError(f"T: expected a scalar, got shape {T.shape}")
-        if _is_concrete(T) and not (bool(jnp.isfinite(T)) and float(T) > 0.0):
+        if _is_concrete(T) and not (np.isfinite(np.asarray(T)) and float(np.asarray(T)) > 0.0):
             raise ValueError(f"T: expected a finite final time > 0, got {float(T)}")
 
         self.dynamics = dynamics

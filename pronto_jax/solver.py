@@ -163,12 +163,13 @@ def _pronto(problem: Problem, alpha, mu, data, cfg: _Config) -> Solution:
         x, u = project(d.step, x0, alpha, mu, K0, t)
     else:
         x, u = rollout(d.step, x0, mu, t), mu
-    J = d.cost(x, u, eps_s[0], delta_s[0])
+    stage0 = data["first_stage"]
+    J = d.cost(x, u, eps_s[stage0], delta_s[stage0])
     bad0 = _diverged(x, thresh) | ~jnp.isfinite(J)
 
     nan = jnp.full((cfg.max_iter,), jnp.nan)
     state = dict(
-        x=x, u=u, J=J, it=jnp.array(0), stage=jnp.array(0), mu=jnp.array(1e-2),
+        x=x, u=u, J=J, it=jnp.array(0), stage=stage0, mu=jnp.array(1e-2),
         status=jnp.where(bad0, DIVERGED, MAX_ITERATIONS), done=bad0,
         h_cost=nan, h_dec=nan, h_step=nan, h_second=jnp.zeros((cfg.max_iter,), bool), h_eps=nan,
         h_dir=jnp.full((cfg.max_iter,), -1),
@@ -254,7 +255,7 @@ def _check_array(name, a, shape):
         raise ValueError(f"{name}: expected an array of floats of shape {shape}, got {a!r}") from err
     if a.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got {a.shape}")
-    if not isinstance(a, jax.core.Tracer) and not bool(jnp.all(jnp.isfinite(a))):
+    if not isinstance(a, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(a))):
         raise ValueError(f"{name}: expected finite values")
     return a
 
@@ -317,6 +318,7 @@ def solve(problem: Problem, guess=None, *, options: Optional[Options] = None) ->
         tol=jnp.asarray(float(options.tol)), stage_tol=jnp.asarray(float(options.stage_tol)),
         armijo_c=jnp.asarray(float(options.armijo_c)), armijo_beta=jnp.asarray(float(options.armijo_beta)),
         divergence_threshold=jnp.asarray(float(options.divergence_threshold)),
+        first_stage=jnp.asarray(int(options.first_stage) % len(eps)),
     )
     hockey = tuple(bool(b) for b in problem.hockey_mask(k)) if k else ()
     cfg = _Config(int(options.max_iter), int(options.max_backtracks), len(eps),

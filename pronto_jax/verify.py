@@ -219,7 +219,7 @@ def _bounds(input_bounds, m):
         raise ValueError("input_bounds: expected a pair (lo (m,), hi (m,)) or None") from err
     lo = jnp.broadcast_to(jnp.asarray(lo, dtype=jnp.float64), (m,))
     hi = jnp.broadcast_to(jnp.asarray(hi, dtype=jnp.float64), (m,))
-    if _concrete(lo) and _concrete(hi) and not bool(jnp.all(lo <= hi)):
+    if _concrete(lo) and _concrete(hi) and not np.all(np.asarray(lo) <= np.asarray(hi)):
         raise ValueError(f"input_bounds: expected lo <= hi, got lo={np.asarray(lo)}, hi={np.asarray(hi)}")
     return lo, hi
 

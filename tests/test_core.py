@@ -247,3 +247,13 @@ def test_stagewise_rk_derivatives_equal_autodiff_of_the_step():
         np.testing.assert_allclose(A, Ar, atol=1e-14)
         np.testing.assert_allclose(B, Br, atol=1e-14)
         np.testing.assert_allclose(H, Hr, atol=1e-13)
+
+
+def test_warm_start_at_the_last_barrier_stage_reaches_the_same_optimum():
+    prob = pendulum(N=100, constrained=True)
+    cold = pj.solve(prob, jnp.full((100, 1), 0.1))
+    warm = pj.solve(prob.replace(T=8.05), cold, options=pj.Options(first_stage=-1))
+    ref = pj.solve(prob.replace(T=8.05), jnp.full((100, 1), 0.1))
+    assert warm.status_name == "converged" and ref.status_name == "converged"
+    assert int(warm.iterations) < int(ref.iterations)
+    assert abs(float(warm.cost) - float(ref.cost)) <= 1e-8 * abs(float(ref.cost))

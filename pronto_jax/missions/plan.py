@@ -262,8 +262,8 @@ def search_T(mission: Mission, Ts, *, x0=None, goals=None, objective="time", sea
 
     Returns ``(solutions, resims, metrics)`` batched along the first axis.
     """
-    Ts = jnp.asarray(Ts, dtype=jnp.float64)
-    if Ts.ndim != 1 or Ts.shape[0] < 1 or not bool(jnp.all(Ts > 0)):
+    Ts = np.asarray(Ts, dtype=float)
+    if Ts.ndim != 1 or Ts.shape[0] < 1 or not np.all(np.isfinite(Ts) & (Ts > 0)):
         raise ValueError("Ts: expected a 1-D array of final times > 0 s")
     st = build.structure_of(mission)
     prob = build.build_problem(mission, float(Ts[0]), x0=x0, objective=objective, goals=goals)
