@@ -147,7 +147,7 @@ def mission_map(result, ax=None, *, hulls: int = 9, hull_scale: float = 1.0, cur
                             gid="safety", label="safety distance" if j == 0 else "_safety", zorder=2))
     if m.waypoints:
         wp = np.array([way.position for way in m.waypoints])
-        ax.scatter(wp[:, 0], wp[:, 1], marker="D", s=40, facecolor="none", edgecolor="k", zorder=4,
+        ax.scatter(wp[:, 0], wp[:, 1], marker="D", s=40, facecolor="none", edgecolor="k", zorder=6,
                    label="way-points", gid="waypoint")
     N1 = result.x.shape[1]
     for i, name in enumerate(names):
