@@ -307,7 +307,11 @@ def cmd_solve(args) -> int:
 
     say = Reporter(args.quiet)
     say(f"pronto-jax solve {args.target}")
-    name, mission = load_target(args.target, objective=args.objective, T=args.T, N=args.N,
+    objective = args.objective
+    if objective is None and (args.T is None) != (args.T_bounds is None):
+        # a fixed final time asks for minimum energy, a search interval for minimum time
+        objective = "energy" if args.T is not None else "time"
+    name, mission = load_target(args.target, objective=objective, T=args.T, N=args.N,
                                 T_bounds=tuple(args.T_bounds) if args.T_bounds else None, say=say)
     if args.json:
         _prepare_file(args.json)
@@ -418,9 +422,10 @@ def build_parser() -> argparse.ArgumentParser:
                               "exit codes: 0 valid plan, 1 solved but not valid, 2 bad input, 130 interrupted")
     p.add_argument("target", metavar="TARGET", help="a scenario name (pronto-jax examples) or a mission TOML file")
     p.add_argument("--objective", choices=("time", "energy"), help="override the mission's objective")
-    p.add_argument("--T", type=float, metavar="SECONDS", help="final time for a minimum-energy plan (s)")
+    p.add_argument("--T", type=float, metavar="SECONDS",
+                   help="final time of a minimum-energy plan (s); implies --objective energy unless given")
     p.add_argument("--T-bounds", type=float, nargs=2, metavar=("LO", "HI"), dest="T_bounds",
-                   help="search interval for a minimum-time plan (s)")
+                   help="search interval of a minimum-time plan (s); implies --objective time unless given")
     p.add_argument("--N", type=_integer, metavar="STEPS", help="grid steps (per leg for way-point missions)")
     p.add_argument("--batch", type=_integer, metavar="K",
                    help="final times per batched solve of a minimum-time search (default: the library's)")
