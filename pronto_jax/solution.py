@@ -42,7 +42,8 @@ class Solution:
     """A solved problem.
 
     t (N+1,) s; x (N+1, n); u (N, m); K (N, m, n) the regulator gains at the
-    solution (the plan's feedback law ``u = u_k + K_k (x_k − x)``);
+    solution (the plan's feedback law ``u = u_k + K_k (α(t) − x)`` on
+    ``[t_k, t_{k+1})``, α the plan's state curve; see ``verify.resimulate``);
     cost: the objective (with the final barrier terms); raw_cost: without them;
     status: an int code (``status_name``), converged: bool; iterations; history.
     """

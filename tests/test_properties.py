@@ -13,10 +13,9 @@ For every generated mission ``solve_energy`` must
   terminal errors are checked with numpy on a dense time grid (``pronto_jax.verify``
   is not used).  The law is ``u(t) = u_k + K_k (x̂_k(t) − x(t))`` with ``x̂_k`` the
   plan's cubic Hermite interpolant on the interval, the law ``missions.plan``
-  certifies.  The simpler law ``u(t) = u_k + K_k (x_k − x(t))``, which ``Solution.K``
-  and plan.py's docstring name, does NOT always hold up: a valid plan found by this
-  property enters a safety circle by 5 cm under it (the xfail test at the end,
-  reported in issue 7);
+  certifies and documents.  (Holding ``x_k`` over the interval instead costs an
+  O(h) tracking error: a valid plan found by this property entered a safety circle
+  by 5 cm under that law, which is why it is not the plan's law.);
 * when ``T`` is physically too short (the goal is farther than the top speed,
   ≈ 1.42 m/s, can carry the vehicle from rest): ``valid`` is False and the message
   gives the terminal position error.
@@ -341,15 +340,6 @@ def test_hold_law_case_is_valid_under_the_verified_law():
     res = check_mission(HOLD_LAW_CASE, math.dist(HOLD_LAW_CASE.vehicles[0].start[:2],
                                                  HOLD_LAW_CASE.vehicles[0].goal[:2]), law="hermite")
     assert res.valid, res.message
-
-
-@pytest.mark.xfail(strict=True, reason="missions.plan verifies plans under the Hermite-reference law "
-                   "(verify reference='hermite') while plan.py's docstring and Solution.K document "
-                   "u = u_k + K_k (x_k - x(t)); under that law this valid plan enters the safety circle by 5 cm "
-                   "(reported, issue 7)")
-def test_valid_plan_holds_under_the_documented_hold_law():
-    check_mission(HOLD_LAW_CASE, math.dist(HOLD_LAW_CASE.vehicles[0].start[:2],
-                                           HOLD_LAW_CASE.vehicles[0].goal[:2]), law="hold")
 
 
 # -- the test's own model ---------------------------------------------------------------------------

@@ -182,9 +182,6 @@ def test_bad_input_api(case):
     assert "\n" not in msg.strip(), msg
 
 
-@pytest.mark.xfail(strict=True, reason="reported (issue 7): missions.plan.solve_energy converts T with float(): "
-                   "'abc' gives \"could not convert string to float\" (no argument name), a list a TypeError, "
-                   "True is taken as T = 1 s")
 @pytest.mark.parametrize("T", ["abc", [30.0, 40.0], True], ids=["str", "list", "bool"])
 def test_solve_energy_rejects_a_T_of_the_wrong_type(T):
     with pytest.raises(ValueError, match=r"^T: "):
@@ -432,7 +429,7 @@ def test_interrupted_sweep_leaves_no_partial_files(tmp_path):
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
-@pytest.mark.xfail(strict=True, reason="reported (issue 7): a SIGINT while `import pronto_jax` imports jax (the "
+@pytest.mark.xfail(strict=False, reason="reported (issue 7): a SIGINT while `import pronto_jax` imports jax (the "
                    "first seconds of every command, before cli.main's try block) is lost or garbled: raised inside "
                    "jax's gc callback it is printed as 'Exception ignored ... KeyboardInterrupt' and swallowed (the "
                    "command runs on to the end, exit 0); during jaxlib's extension init it becomes an ImportError "

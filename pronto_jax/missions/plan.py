@@ -4,8 +4,13 @@ the energy-time trade-off, and way-point chains; every plan verified.
 A plan is *valid* when the solve converged, every vehicle ends within 0.5 m and
 10° of its goal, and every constraint (propeller speeds, obstacle safety
 circles, inter-vehicle distance) holds on the grid and on a continuous-time
-re-simulation of the plan under its feedback law ``u = u_k + K_k (x_k − x)``
-(adaptive diffrax solver, thrusters saturating at their limits).
+re-simulation of the plan under its feedback law ``u(t) = u_k + K_k (α(t) − x(t))``
+on ``[t_k, t_{k+1})``, where ``α`` is the plan's state curve (the cubic Hermite
+interpolant of ``x_k, x_{k+1}`` with the slopes ``f``; ``verify.resimulate``'s
+``reference="hermite"``), integrated by an adaptive diffrax solver with the
+thrusters saturating at their limits.  Execute plans with that law: holding
+``α = x_k`` over the interval instead fights the plan's own motion and costs
+an O(h) tracking error (centimetres at the scenario grids).
 """
 from __future__ import annotations
 
@@ -241,9 +246,8 @@ TRACE_COUNT = {"batch": 0}
 def solve_energy(mission: Mission, T: Optional[float] = None, *, x0=None, goals=None, guess=None,
                  objective: str = "energy") -> MissionResult:
     """Minimum energy at the final time ``T`` (default ``mission.T``), verified."""
-    T = mission.T if T is None else float(T)
-    if T is None or not (T > 0 and math.isfinite(T)):
-        raise ValueError(f"T: expected a final time > 0 s, got {T!r}")
+    from .spec import _number
+    T = _number("T", mission.T if T is None else T, positive=True)
     st = build.structure_of(mission)
     prob = build.build_problem(mission, T, x0=x0, objective=objective, goals=goals)
     g = build.guess(mission, T, x0=x0, goals=goals) if guess is None else guess

@@ -162,8 +162,9 @@ class Tuning:
     plan_margin: float = 0.02
 
     def __post_init__(self):
-        for name in ("terminal_position", "terminal_heading", "energy_weight", "time_energy_weight",
-                     "R_r", "eps_start", "eps_end", "delta_start", "delta_end"):
+        for name in ("terminal_position", "terminal_heading", "energy_weight", "time_energy_weight"):
+            _number(f"tuning {name}", getattr(self, name), nonnegative=True)
+        for name in ("R_r", "eps_start", "eps_end", "delta_start", "delta_end"):
             _number(f"tuning {name}", getattr(self, name), positive=True)
         _number("tuning plan_margin", self.plan_margin, nonnegative=True)
         q = _vec("tuning Q_r", self.Q_r, 6)
