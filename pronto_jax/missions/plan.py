@@ -242,6 +242,25 @@ def _batch(problem, Ts, gx, gu, *, structure, options):
 #: Times the batched search has been traced (compiled), for tests.
 TRACE_COUNT = {"batch": 0}
 
+_EXECUTABLES: dict = {}
+
+
+def _compiled(fn, args, static):
+    """An ahead-of-time compiled ``fn`` for these argument shapes, cached in-process.
+
+    Returns ``(executable, seconds spent compiling now)`` (0 when cached), so that
+    results can report compile and solve time separately.
+    """
+    leaves, tree = jax.tree.flatten(args)
+    key = (fn, tree, tuple((jnp.shape(a), jnp.result_type(a)) for a in leaves),
+           tuple(sorted(static.items())))
+    if key in _EXECUTABLES:
+        return _EXECUTABLES[key], 0.0
+    t0 = time.perf_counter()
+    exe = fn.lower(*args, **static).compile()
+    _EXECUTABLES[key] = exe
+    return exe, time.perf_counter() - t0
+
 
 def solve_energy(mission: Mission, T: Optional[float] = None, *, x0=None, goals=None, guess=None,
                  objective: str = "energy") -> MissionResult:
@@ -252,19 +271,18 @@ def solve_energy(mission: Mission, T: Optional[float] = None, *, x0=None, goals=
     prob = build.build_problem(mission, T, x0=x0, objective=objective, goals=goals)
     g = build.guess(mission, T, x0=x0, goals=goals) if guess is None else guess
     opts = build.options(mission)
-    t0 = time.perf_counter()
-    compiled = _single_jit.lower(prob, g, structure=st, options=opts).compile()
+    exe, compile_s = _compiled(_single_jit, (prob, g), dict(structure=st, options=opts))
     t1 = time.perf_counter()
-    sol, resim, mt = compiled(prob, g)
+    sol, resim, mt = exe(prob, g)
     jax.block_until_ready(mt)
-    t2 = time.perf_counter()
-    return _result(mission, objective, T, sol, resim, mt, timing=(t1 - t0, t2 - t1))
+    return _result(mission, objective, T, sol, resim, mt, timing=(compile_s, time.perf_counter() - t1))
 
 
-def search_T(mission: Mission, Ts, *, x0=None, goals=None, objective="time", search=True):
+def search_T(mission: Mission, Ts, *, x0=None, goals=None, objective="time", search=True, timing=None):
     """Solve and verify the mission at every final time in ``Ts`` in one batched call.
 
-    Returns ``(solutions, resims, metrics)`` batched along the first axis.
+    Returns ``(solutions, resims, metrics)`` batched along the first axis; when
+    ``timing`` (a dict) is given, adds the compile and run seconds to it.
     """
     Ts = np.asarray(Ts, dtype=float)
     if Ts.ndim != 1 or Ts.shape[0] < 1 or not np.all(np.isfinite(Ts) & (Ts > 0)):
@@ -273,7 +291,15 @@ def search_T(mission: Mission, Ts, *, x0=None, goals=None, objective="time", sea
     prob = build.build_problem(mission, float(Ts[0]), x0=x0, objective=objective, goals=goals)
     gx, gu = jax.vmap(lambda T: build.guess(mission, T, x0=x0, goals=goals))(Ts)
     opts = build.options(mission, search=search)
-    return _batch(prob, Ts, gx, gu, structure=st, options=opts)
+    args = (prob, jnp.asarray(Ts), gx, gu)
+    exe, compile_s = _compiled(_batch, args, dict(structure=st, options=opts))
+    t0 = time.perf_counter()
+    out = exe(*args)
+    jax.block_until_ready(out)
+    if timing is not None:
+        timing["compile"] = timing.get("compile", 0.0) + compile_s
+        timing["solve"] = timing.get("solve", 0.0) + time.perf_counter() - t0
+    return out
 
 
 def solve_time(mission: Mission, *, T_bounds=None, batch: int = 12, x0=None, goals=None) -> MissionResult:
@@ -287,22 +313,22 @@ def solve_time(mission: Mission, *, T_bounds=None, batch: int = 12, x0=None, goa
     if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 2:
         raise ValueError(f"batch: expected an integer >= 2, got {batch!r}")
     lo, hi = mission.T_bounds if T_bounds is None else T_bounds
-    t0 = time.perf_counter()
+    clock = {}
     Ts1 = np.linspace(lo, hi, batch)
-    sols, resims, mts = search_T(mission, Ts1, x0=x0, goals=goals)
+    sols, resims, mts = search_T(mission, Ts1, x0=x0, goals=goals, timing=clock)
     valid1 = np.asarray(mts["valid"])
     searched_T, searched_valid = [Ts1], [valid1]
     if not valid1.any():
         i = batch - 1
         pick = jax.tree.map(lambda a: a[i], (sols, resims, mts))
-        res = _result(mission, "time", Ts1[i], *pick, timing=(float("nan"), time.perf_counter() - t0),
+        res = _result(mission, "time", Ts1[i], *pick, timing=(clock["compile"], clock["solve"]),
                       searched_T=Ts1, searched_valid=valid1)
         res.message = (f"no valid plan for T in [{lo:g}, {hi:g}] s; showing T = {hi:g} s ({res.message})")
         return res
     i = int(np.argmax(valid1))
     if i > 0:
         Ts2 = np.linspace(Ts1[i - 1], Ts1[i], batch + 1)[1:]  # (bracket], same batch size
-        sols2, resims2, mts2 = search_T(mission, Ts2, x0=x0, goals=goals)
+        sols2, resims2, mts2 = search_T(mission, Ts2, x0=x0, goals=goals, timing=clock)
         valid2 = np.asarray(mts2["valid"])
         searched_T.append(Ts2), searched_valid.append(valid2)
         j = int(np.argmax(valid2)) if valid2.any() else batch - 1
@@ -314,7 +340,7 @@ def solve_time(mission: Mission, *, T_bounds=None, batch: int = 12, x0=None, goa
     else:
         pick = jax.tree.map(lambda a: a[0], (sols, resims, mts))
         T_best = Ts1[0]
-    res = _result(mission, "time", T_best, *pick, timing=(float("nan"), time.perf_counter() - t0),
+    res = _result(mission, "time", T_best, *pick, timing=(clock["compile"], clock["solve"]),
                   searched_T=np.concatenate(searched_T), searched_valid=np.concatenate(searched_valid))
     if i == 0:
         res.message += f" (the lower bound {lo:g} s is already valid: the minimum time may be lower)"
