@@ -336,7 +336,7 @@ def cmd_solve(args) -> int:
     for f in files:
         say(f"  {f}")
     if not result.valid:
-        Reporter.warn(f"solved, but the plan is not valid: {result.message}")
+        Reporter.warn(f"solved, but the plan is not valid: {result.message.removeprefix('not valid: ')}")
         return 1
     return 0
 
