@@ -715,6 +715,17 @@ def markdown(res) -> str:
                 f"{100 * p['model_fraction']:.0f} % of the warm solve (step data {100 * p['step_data_fraction']:.0f} %, "
                 f"line search {100 * p['trial_fraction']:.0f} %)", "",
                 _table(["piece", "ms per call", "compile s (alone)"], rows), ""]
+        if p.get("blockwise_check"):
+            b = p["blockwise_check"]
+            out += [f"Block-wise derivatives (per-vehicle RK linearisation and costate-weighted Hessian, vmap over "
+                    f"vehicles, placed block-diagonally) equal the stacked ones to {max(b.values()):.1e} (relative).",
+                    ""]
+        for e in p.get("barrier_stages_experiment") or []:
+            out.append(f"- barrier_stages = {e['barrier_stages']} (default {p['default_barrier_stages']}): "
+                       f"{e['iterations']} iterations, {e['warm_cpu_s']:.3g} s CPU, {e['status']}, cost differs from "
+                       f"the default's by {e['rel_diff_to_default']:.1e} (relative)")
+        if p.get("barrier_stages_experiment"):
+            out.append("")
     if res.get("errors"):
         out += ["## Errors", ""] + [f"- {e['part']}: `{e['error'][:300]}`" for e in res["errors"]] + [""]
     if res.get("targets"):

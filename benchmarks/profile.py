@@ -165,6 +165,26 @@ def profile(N: int = 500, repeats: int = 3, vehicles: int = 0) -> dict:
                 hessians=(hess, x, u, stages, qn), lq=(lq, A, B, W, lx, lu, mx),
                 descent=(desc, A, B, W, Wl, lx, lu, mx), step_data=(step_data, x, u),
                 trial=(trial, x, u, K, g0), trial_unrolled_rk=(trial_unrolled, x, u, K, g0))
+    def hess_running(x, u):
+        def running_h(xu, tk):
+            return h * d.running(xu[:n], xu[n:], tk, eps, delta)
+        return jax.vmap(jax.hessian(running_h))(jnp.concatenate([x[:-1], u], axis=1), t[:-1])
+
+    def hess_weighted(stages, u, qn):
+        return jax.vmap(d.weighted_hessian)(stages, u, t[:-1], qn)
+
+    jobs.update(hessian_running=(hess_running, x, u), hessian_weighted=(hess_weighted, stages, u, qn))
+    block = {}
+    if vehicles:
+        lin_b, whess_b = _blockwise(prob, mis, tab, t, h)
+        _, _, stages_b = jax.jit(lin_b)(x, u)
+        jobs.update(linearize_blockwise=(lin_b, x, u), hessian_weighted_blockwise=(whess_b, stages_b, u, qn))
+        Ab, Bb, _ = jax.jit(lin_b)(x, u)
+        Wfb = jax.jit(whess_b)(stages_b, u, qn)
+        Wf = jax.jit(hess_weighted)(stages, u, qn)
+        block = dict(A_rel_diff=float(jnp.max(jnp.abs(Ab - A)) / jnp.max(jnp.abs(A))),
+                     B_rel_diff=float(jnp.max(jnp.abs(Bb - B)) / jnp.max(jnp.abs(B))),
+                     W_rel_diff=float(jnp.max(jnp.abs(Wfb - Wf)) / jnp.max(jnp.abs(Wf))))
     for unroll, inline in ((1, False), (8, False), (1, True), (8, True)):
         jobs[f"lq_unroll{unroll}{'_inline_chol' if inline else ''}"] = (lq_variant(unroll, inline), A, B, W, lx, lu, mx)
     COMPILE.clear()
@@ -173,6 +193,19 @@ def profile(N: int = 500, repeats: int = 3, vehicles: int = 0) -> dict:
     alt = jax.jit(lq_variant(8, True))(A, B, W, lx, lu, mx)
     lq_variant_max_diff = float(jnp.max(jnp.abs(ref.v - alt.v)) / jnp.max(jnp.abs(ref.v)))
     warm_med = statistics.median(warm_cpu)
+    stages_exp = []
+    if not vehicles:  # fewer barrier continuation stages: iterations and the optimum
+        for S in (1, 2):
+            o = opts.replace(barrier_stages=S)
+            cS = jax.jit(lambda p_, g_: pj.solve(p_, g_, options=o)).lower(prob, g).compile()
+            tS = []
+            for _ in range(repeats):
+                c0 = CLOCK()
+                sS = jax.block_until_ready(cS(prob, g))
+                tS.append(CLOCK() - c0)
+            stages_exp.append(dict(barrier_stages=S, iterations=int(sS.iterations), status=sS.status_name,
+                                   warm_cpu_s=statistics.median(tS), cost=float(sS.cost),
+                                   rel_diff_to_default=abs(float(sS.cost) - float(sol.cost)) / abs(float(sol.cost))))
     dirs = np.asarray(sol.history.direction)[:it]
     n_gn, n_fo = int(np.sum(dirs == 1)), int(np.sum(dirs == 2))
     # every iteration: step data (Newton LQ included); a Gauss-Newton fallback adds one LQ,
@@ -185,7 +218,52 @@ def profile(N: int = 500, repeats: int = 3, vehicles: int = 0) -> dict:
                 gauss_newton_iterations=n_gn, first_order_iterations=n_fo, fallback_s=fallbacks,
                 model_s=model, model_fraction=model / warm_med,
                 step_data_fraction=it * pieces["step_data"] / warm_med,
-                trial_fraction=trials * pieces["trial"] / warm_med)
+                trial_fraction=trials * pieces["trial"] / warm_med, blockwise_check=block,
+                barrier_stages_experiment=stages_exp, default_barrier_stages=opts.barrier_stages,
+                cost=float(sol.cost))
+
+
+def _blockwise(prob, mis, tab, t, h):
+    """Linearisation and costate-weighted Hessian of the stacked step map computed vehicle by
+    vehicle (``vmap`` over the vehicles of the single-vehicle RK derivatives), then placed in
+    the block-diagonal stacked matrices: the stacked dynamics are separable, so this is
+    exact, and costs O(V) instead of the O(V²) of differentiating the stacked ``f``."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from pronto_jax import discretize
+    from pronto_jax.missions import build
+    from pronto_jax.vehicles import medusa
+
+    V, nx, nu = mis.n_vehicles, build.NX, build.NU
+    f1 = medusa.make_dynamics(build.structure_of(mis).current_fn)
+    p = prob.params
+    ix = np.arange(V * nx).reshape(V, nx)
+    iu = np.arange(V * nu).reshape(V, nu)
+    iz = np.concatenate([ix, V * nx + iu], axis=1)  # (V, nx + nu): vehicle i's (x_i, u_i) in z = (X, U)
+
+    def par(vp):
+        return {"vehicle": vp, "current": p["current"]}
+
+    def lin(x, u):
+        def point(xk, uk, tk):
+            Ab, Bb, st = jax.vmap(lambda xi, ui, vp: discretize.rk_linearize(f1, xi, ui, tk, h, par(vp), tab))(
+                xk.reshape(V, nx), uk.reshape(V, nu), p["vehicles"])
+            A = jnp.zeros((V * nx, V * nx), Ab.dtype).at[ix[:, :, None], ix[:, None, :]].set(Ab)
+            B = jnp.zeros((V * nx, V * nu), Bb.dtype).at[ix[:, :, None], iu[:, None, :]].set(Bb)
+            return A, B, st
+        return jax.vmap(point)(x[:-1], u, t[:-1])
+
+    def whess(stages, u, qn):
+        def point(st, uk, tk, qk):
+            Wb = jax.vmap(lambda s_, ui, qi, vp: discretize.rk_weighted_hessian(f1, s_, ui, tk, h, par(vp), tab, qi))(
+                st, uk.reshape(V, nu), qk.reshape(V, nx), p["vehicles"])
+            nz = V * (nx + nu)
+            return jnp.zeros((nz, nz), Wb.dtype).at[iz[:, :, None], iz[:, None, :]].set(Wb)
+        return jax.vmap(point)(stages, u, t[:-1], qn)
+
+    return lin, whess
 
 
 def _chol_solve_inline(M, rhs):
