@@ -25,7 +25,8 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax.scipy.linalg import cho_solve
+
+from .linalg import cho_solve, cholesky, mm, mv, sym, tmm, tmv
 
 
 class Direction(NamedTuple):
@@ -42,20 +43,20 @@ def lq_direction(A, B, Q, S, R, hlx, hlu, mx, PN) -> Direction:
     def back(carry, inp):
         P, r, ok = carry
         A_k, B_k, Q_k, S_k, R_k, lx_k, lu_k = inp
-        PA = P @ A_k
-        PB = P @ B_k
-        Quu = R_k + B_k.T @ PB
-        Qux = S_k.T + B_k.T @ PA
-        Qxx = Q_k + A_k.T @ PA
-        qu = lu_k + B_k.T @ r
-        qx = lx_k + A_k.T @ r
-        L = jnp.linalg.cholesky(0.5 * (Quu + Quu.T))
+        PA = mm(P, A_k)
+        PB = mm(P, B_k)
+        Quu = R_k + tmm(B_k, PB)
+        Qux = S_k.T + tmm(B_k, PA)
+        Qxx = Q_k + tmm(A_k, PA)
+        qu = lu_k + tmv(B_k, r)
+        qx = lx_k + tmv(A_k, r)
+        L = cholesky(sym(Quu))
         ok_k = jnp.all(jnp.isfinite(L))
-        Kk = cho_solve((L, True), Qux)
-        kk = cho_solve((L, True), qu)
-        P_new = Qxx - Qux.T @ Kk
-        r_new = qx - Qux.T @ kk
-        return (0.5 * (P_new + P_new.T), r_new, ok & ok_k), (Kk, kk)
+        Kk = cho_solve(L, Qux)
+        kk = cho_solve(L, qu)
+        P_new = Qxx - tmm(Qux, Kk)
+        r_new = qx - tmv(Qux, kk)
+        return (sym(P_new), r_new, ok & ok_k), (Kk, kk)
 
     (_, _, ok), (K, k) = jax.lax.scan(
         back, (PN, mx, jnp.array(True)), (A, B, Q, S, R, hlx, hlu), reverse=True
@@ -63,8 +64,8 @@ def lq_direction(A, B, Q, S, R, hlx, hlu, mx, PN) -> Direction:
 
     def fwd(z, inp):
         A_k, B_k, K_k, k_k = inp
-        v = -K_k @ z - k_k
-        return A_k @ z + B_k @ v, (z, v)
+        v = -mv(K_k, z) - k_k
+        return mv(A_k, z) + mv(B_k, v), (z, v)
 
     zN, (z, v) = jax.lax.scan(fwd, jnp.zeros(n, A.dtype), (A, B, K, k))
     z = jnp.concatenate([z, zN[None]])

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import jax
 
+from .linalg import mv
+
 
 def project(step_map, x0, alpha, mu, K, t):
     """``x (N+1, n)``, ``u (N, m)`` of the closed-loop rollout.
@@ -18,7 +20,7 @@ def project(step_map, x0, alpha, mu, K, t):
 
     def step(x, inp):
         a_k, mu_k, K_k, t_k = inp
-        u_k = mu_k + K_k @ (a_k - x)
+        u_k = mu_k + mv(K_k, a_k - x)
         x_next = step_map(x, u_k, t_k)
         return x_next, (x_next, u_k)
 

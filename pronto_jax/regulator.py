@@ -15,21 +15,17 @@ second derivative of the step map in the Newton model (see ``descent``).
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
-from jax.scipy.linalg import cho_factor, cho_solve
 
-
-def _sym(P):
-    return 0.5 * (P + P.T)
+from .linalg import cho_solve, cholesky, mm, mv, sym, tmm, tmv
 
 
 def regulator_gain(A, B, P_next, hQ, hR):
     """One regulator step: returns ``(K_k, P_k)`` from ``P_{k+1}``."""
-    BtP = B.T @ P_next
-    G = hR + BtP @ B
-    K = cho_solve(cho_factor(G, lower=True), BtP @ A)
-    P = hQ + A.T @ P_next @ (A - B @ K)
-    return K, _sym(P)
+    BtP = tmm(B, P_next)
+    G = hR + mm(BtP, B)
+    K = cho_solve(cholesky(sym(G)), mm(BtP, A))
+    P = hQ + tmm(A, mm(P_next, A - mm(B, K)))
+    return K, sym(P)
 
 
 def regulator_and_costate(A, B, hlx, hlu, mx, hQ, hR, P1):
@@ -43,7 +39,7 @@ def regulator_and_costate(A, B, hlx, hlu, mx, hQ, hR, P1):
         P, q = carry
         A_k, B_k, lx_k, lu_k = inp
         K, P_k = regulator_gain(A_k, B_k, P, hQ, hR)
-        q_k = (A_k - B_k @ K).T @ q + (lx_k - K.T @ lu_k)
+        q_k = tmv(A_k - mm(B_k, K), q) + (lx_k - tmv(K, lu_k))
         return (P_k, q_k), (K, q)
 
     _, (K, q_next) = jax.lax.scan(step, (P1, mx), (A, B, hlx, hlu), reverse=True)
