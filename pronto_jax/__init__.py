@@ -2,10 +2,33 @@
 
 Importing this package enables float64 in JAX (``jax_enable_x64``): every
 array in a solve is double precision.  It also keeps compiled programs in a
-persistent cache (``PRONTO_JAX_CACHE``) and sets ``EQX_ON_ERROR=nan`` unless
-already set (so that the cached programs carry no host callbacks).
+persistent cache (``PRONTO_JAX_CACHE``), sets ``EQX_ON_ERROR=nan`` unless
+already set (so that the cached programs carry no host callbacks) and, unless
+``PRONTO_JAX_FAST_COMPILE=0``, adds ``--xla_llvm_disable_expensive_passes=true``
+to ``XLA_FLAGS`` (see :func:`_fast_compile`).
 """
 import os as _os
+
+
+def _fast_compile():
+    """Skip LLVM's expensive optimisation passes in XLA's CPU compiler.
+
+    A solve is one large program of many small loops; on the CPU, XLA spends most
+    of its compile time in LLVM.  Without the expensive passes the compile of
+    Example 1 takes about half as long (14 s -> 7.5 s on the 2-core benchmark
+    machine) and the warm solve is as fast (``pronto-bench`` measures both).
+    Takes effect only when the package is imported before JAX's first
+    computation (XLA reads its flags once); ``PRONTO_JAX_FAST_COMPILE=0`` or a
+    user's own ``--xla_llvm_disable_expensive_passes`` in ``XLA_FLAGS`` wins.
+    """
+    if _os.environ.get("PRONTO_JAX_FAST_COMPILE", "1").lower() in ("0", "off", "false", "no"):
+        return
+    flags = _os.environ.get("XLA_FLAGS", "")
+    if "xla_llvm_disable_expensive_passes" not in flags:
+        _os.environ["XLA_FLAGS"] = (flags + " --xla_llvm_disable_expensive_passes=true").strip()
+
+
+_fast_compile()
 
 # equinox (under diffrax) reports run-time errors through host callbacks unless told
 # otherwise; executables with host callbacks are never written to the persistent

@@ -16,29 +16,53 @@ failed factorisation (a matrix that is not positive definite) gives NaN, as
 LAPACK's does through ``jnp.linalg.cholesky``.
 
 Under ``vmap`` they batch like any element-wise code.
+
+The element-wise form does ``a·b·c`` multiplications in a temporary of that
+size, without the cache blocking of a matrix-multiply kernel: past a dozen or
+so states (a stack of vehicles) it is slower than XLA's ``dot``.  Each function
+therefore picks by its (static) shapes: the fusible form up to ``FUSE_MAX``
+multiplications (``CHOLESKY_FUSE_MAX`` columns for the factorisation), the
+library kernel above.  Measured on the 2-core benchmark machine, one descent
+Riccati step (``n`` states, ``m = n/3`` inputs): n = 6: 1.6 µs fusible against
+4.4 µs with kernels; n = 12: 3.2 against 7.3 µs; n = 18: 13.6 against 9.9 µs;
+n = 48: 195 against 54 µs.
 """
 from __future__ import annotations
 
 import jax.numpy as jnp
+from jax.scipy.linalg import cho_solve as _lapack_cho_solve
+
+#: Largest product size ``a·b·c`` (or ``a·b`` for a matrix-vector product) done element-wise.
+FUSE_MAX = 2048
+#: Largest matrix factorised by the column loop (above: LAPACK's ``potrf``).
+CHOLESKY_FUSE_MAX = 5
 
 
 def mm(X, Y):
     """``X @ Y`` for small matrices ``X (a, b)``, ``Y (b, c)`` (fusible)."""
+    if X.shape[0] * X.shape[1] * Y.shape[1] > FUSE_MAX:
+        return X @ Y
     return jnp.sum(X[:, :, None] * Y[None, :, :], axis=1)
 
 
 def mv(X, y):
     """``X @ y`` for a small matrix ``X (a, b)`` and a vector ``y (b,)`` (fusible)."""
+    if X.size > FUSE_MAX:
+        return X @ y
     return jnp.sum(X * y[None, :], axis=1)
 
 
 def tmv(X, y):
     """``Xᵀ @ y`` for ``X (a, b)``, ``y (a,)`` (fusible)."""
+    if X.size > FUSE_MAX:
+        return X.T @ y
     return jnp.sum(X * y[:, None], axis=0)
 
 
 def tmm(X, Y):
     """``Xᵀ @ Y`` for ``X (b, a)``, ``Y (b, c)`` (fusible)."""
+    if X.shape[0] * X.shape[1] * Y.shape[1] > FUSE_MAX:
+        return X.T @ Y
     return jnp.sum(X[:, :, None] * Y[:, None, :], axis=0)
 
 
@@ -53,6 +77,8 @@ def cholesky(G):
     is not positive definite.
     """
     m = G.shape[0]
+    if m > CHOLESKY_FUSE_MAX:
+        return jnp.linalg.cholesky(G)
     idx = jnp.arange(m)
     L = jnp.zeros_like(G)
     for j in range(m):
@@ -66,9 +92,11 @@ def cholesky(G):
 
 def cho_solve(L, Y):
     """``G⁻¹ Y`` from the lower Cholesky factor ``L`` of ``G``; ``Y (m,)`` or ``(m, c)``."""
+    m = L.shape[0]
+    if m > CHOLESKY_FUSE_MAX:
+        return _lapack_cho_solve((L, True), Y)
     vector = Y.ndim == 1
     Y = Y[:, None] if vector else Y
-    m = L.shape[0]
     # forward: L Z = Y
     Z = jnp.zeros_like(Y)
     for i in range(m):

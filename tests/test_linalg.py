@@ -13,7 +13,7 @@ def rng():
     return np.random.default_rng(7)
 
 
-@pytest.mark.parametrize("a,b,c", [(1, 1, 1), (3, 5, 2), (6, 6, 6), (12, 4, 7)])
+@pytest.mark.parametrize("a,b,c", [(1, 1, 1), (3, 5, 2), (6, 6, 6), (12, 4, 7), (20, 18, 16)])
 def test_products_match_matmul(rng, a, b, c):
     X, Y = rng.standard_normal((a, b)), rng.standard_normal((b, c))
     np.testing.assert_allclose(linalg.mm(X, Y), X @ Y, rtol=1e-13, atol=1e-13)
@@ -25,7 +25,7 @@ def test_products_match_matmul(rng, a, b, c):
     np.testing.assert_allclose(linalg.tmm(X, Z), X.T @ Z, rtol=1e-13, atol=1e-13)
 
 
-@pytest.mark.parametrize("m", [1, 2, 3, 6, 11])
+@pytest.mark.parametrize("m", [1, 2, 3, 5, 6, 11])
 def test_cholesky_and_solve_match_lapack(rng, m):
     M = rng.standard_normal((m, m))
     G = M @ M.T + 0.1 * np.eye(m)
