@@ -87,7 +87,8 @@ def descent_direction(A, B, W, WN, hlx, hlu, mx, hQr, hRr, Pr1, Wl=None, mu=1e-2
     2. Where some ``Quu`` is not positive definite: regularised Newton
        ``W + μ diag(h Q_r, h R_r)``, ``WN + μ P_r1`` (Levenberg-Marquardt), with
        ``μ`` tried at ``mu, 10 mu, 100 mu, 1000 mu``; ``mu`` is carried between
-       iterations by the solver (shrunk after a success), so the shift adapts.
+       iterations by the solver (shrunk after a success, grown to the largest
+       shift tried after they all failed), so the shift adapts.
     3. Gauss-Newton: the Hessian ``Wl`` of ``h l`` alone (no costate term,
        barrier curvature kept) plus the regulator weights.
     4. First order: ``diag(h Q_r, h R_r)``, ``P_r1``; always a descent direction.

@@ -23,7 +23,7 @@ import numpy as np
 
 from . import discretize
 from .barrier import barrier, hockey_stick
-from .descent import NEWTON, REGULARIZED, descent_direction
+from .descent import NEWTON, REGULARIZED, SHIFT_MAX, SHIFT_MIN, SHIFT_TRIES, descent_direction
 from .linesearch import armijo
 from .options import Options
 from .problem import Problem
@@ -179,8 +179,12 @@ def _pronto(problem: Problem, alpha, mu, data, cfg: _Config) -> Solution:
         eps, delta = eps_s[s["stage"]], delta_s[s["stage"]]
         x, u, J = s["x"], s["u"], s["J"]
         K, dirn, kind, mu_used = newton_step_data(d, x, u, eps, delta, Qr, Rr, Pr1, s["mu"])
-        # Levenberg-Marquardt shift for the next iteration: shrink after a success
-        mu_next = jnp.where(kind == REGULARIZED, mu_used / 10.0, jnp.maximum(s["mu"] / 10.0, 1e-6))
+        # Levenberg-Marquardt shift for the next iteration: shrink after a success (Newton, or a
+        # shifted Newton: a tenth of the shift that worked); after every shift failed
+        # (Gauss-Newton or first order), start the next iteration from the largest one tried
+        mu_next = jnp.where(kind == NEWTON, jnp.maximum(s["mu"] / 10.0, SHIFT_MIN),
+                            jnp.where(kind == REGULARIZED, mu_used / 10.0,
+                                      jnp.minimum(s["mu"] * 10.0 ** (SHIFT_TRIES - 1), SHIFT_MAX)))
         decrement = -0.5 * dirn.slope
         finite = jnp.isfinite(dirn.slope) & jnp.all(jnp.isfinite(dirn.z)) & jnp.all(jnp.isfinite(dirn.v))
         is_last = s["stage"] == S - 1
