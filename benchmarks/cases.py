@@ -87,7 +87,7 @@ CASES = {
         "Example 4, leg 1: three vehicles in formation to the first way-point, minimum energy at T = 40 s (N = 300)",
         lambda N: examples.example4("energy", **_n(dict(T=40.0), N)), 40.0, leg=0),
     "example1-time": TimeCase(
-        "example1-time", "Example 1 minimum-time search (plan.solve_time: two batches of T, verified)",
+        "example1-time", "Example 1 minimum-time search (plan.solve_time, bisection and batched strategies, verified)",
         lambda N: examples.example1("time", **_n({}, N))),
 }
 

@@ -328,32 +328,35 @@ def bench_time_case(case, *, repeats, N=None, ipopt=True) -> dict:
 
     from . import peers
     mis = case.mission(N)
-    _log(f"{case.name}: plan.solve_time (first call compiles), then {repeats} warm calls")
-    t0 = time.perf_counter()
-    res = plan.solve_time(mis)
-    first = time.perf_counter() - t0
-    times, cpu = [], []
-    for _ in range(max(1, repeats)):
-        if times and enough(times + [first]):
-            break
-        t0, c0 = time.perf_counter(), time.process_time()
-        res = plan.solve_time(mis)
-        times.append(time.perf_counter() - t0)
-        cpu.append(time.process_time() - c0)
-    st = _stats(times, cpu)
-    prob_T = build.build_problem(mis, res.T, objective="time")
-    cmin = peers.constraint_min(prob_T, np.asarray(res.solution.x), np.asarray(res.solution.u))
-    batch = len(res.searched_T) if res.searched_T is not None else 0
-    pronto = dict(solver="pronto-search", problem="min-time search", setup_s=_f(first - st["median"]),
-                  first_call_s=_f(first), warm_median_s=_f(st["median"]), warm_min_s=_f(st["min"]),
-                  warm_max_s=_f(st["max"]), warm_cpu_median_s=_f(st["cpu_median"]), repeats=st["n"],
-                  iterations=int(res.iterations),
-                  cost=_f(res.T), raw_cost=_f(res.total_energy_wh), rel_diff_best=None,
-                  min_constraint=_f(cmin), status=res.status, success=bool(res.valid),
-                  extra=dict(T_min=float(res.T), valid=bool(res.valid), message=res.message,
-                             solves=batch, energy_wh=float(res.total_energy_wh)))
-    out = dict(name=case.name, kind="time", description=case.description, N=mis.N, T=float(res.T),
-               solvers={"pronto-search": pronto})
+    out = dict(name=case.name, kind="time", description=case.description, N=mis.N, solvers={})
+    # both search strategies (plan.search_strategy: "auto" picks bisection on a CPU)
+    for key, strategy in (("pronto-search-bisect", "bisect"), ("pronto-search-batch", "batch")):
+        _log(f"{case.name}: plan.solve_time(strategy={strategy!r}) (first call compiles), then {repeats} warm calls")
+        t0 = time.perf_counter()
+        res = plan.solve_time(mis, strategy=strategy)
+        first = time.perf_counter() - t0
+        times, cpu = [], []
+        for _ in range(max(1, repeats)):
+            if times and enough(times + [first]):
+                break
+            t0, c0 = time.perf_counter(), time.process_time()
+            res = plan.solve_time(mis, strategy=strategy)
+            times.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+        st = _stats(times, cpu)
+        prob_T = build.build_problem(mis, res.T, objective="time")
+        cmin = peers.constraint_min(prob_T, np.asarray(res.solution.x), np.asarray(res.solution.u))
+        solves = len(res.searched_T) if res.searched_T is not None else 0
+        out["solvers"][key] = dict(
+            solver=key, problem=f"min-time search ({strategy}, {solves} solves)", setup_s=_f(first - st["median"]),
+            first_call_s=_f(first), warm_median_s=_f(st["median"]), warm_min_s=_f(st["min"]),
+            warm_max_s=_f(st["max"]), warm_cpu_median_s=_f(st["cpu_median"]), repeats=st["n"],
+            iterations=int(res.iterations),
+            cost=_f(res.T), raw_cost=_f(res.total_energy_wh), rel_diff_best=None,
+            min_constraint=_f(cmin), status=res.status, success=bool(res.valid),
+            extra=dict(T_min=float(res.T), valid=bool(res.valid), message=res.message, strategy=strategy,
+                       solves=solves, energy_wh=float(res.total_energy_wh)))
+        out.setdefault("T", float(res.T))
     if ipopt:
         _log(f"{case.name}: IPOPT free final time, hard constraints, terminal equalities (reference)")
         try:

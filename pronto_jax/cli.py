@@ -260,9 +260,13 @@ def _solve(mission, args, say):
                 bar.close()
     if mission.objective == "time":
         kw = {} if args.batch is None else {"batch": args.batch}
-        say(f"compiling and solving a batch of {kw.get('batch', 'the default number of')} final times "
-            f"(one vmap-ed solve per batch, then a refining batch) ...")
-        return plan.solve_time(mission, **kw)
+        how = plan.search_strategy(args.search)
+        if how == "batch":
+            say(f"compiling and solving a batch of {kw.get('batch', 'the default number of')} final times "
+                f"(one vmap-ed solve per batch, then a refining batch) ...")
+        else:
+            say("compiling one solve, then bisecting the final time (one solve per T) ...")
+        return plan.solve_time(mission, strategy=how, **kw)
     say("compiling and solving (a first compile takes ~20 s; the XLA cache makes repeats fast) ...")
     return plan.solve_energy(mission)
 
@@ -428,7 +432,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="search interval of a minimum-time plan (s); implies --objective time unless given")
     p.add_argument("--N", type=_integer, metavar="STEPS", help="grid steps (per leg for way-point missions)")
     p.add_argument("--batch", type=_integer, metavar="K",
-                   help="final times per batched solve of a minimum-time search (default: the library's)")
+                   help="final times per batched solve of a minimum-time search, and the search "
+                        "resolution (T range / ((K-1) K)) of either strategy (default: the library's)")
+    p.add_argument("--search", choices=("auto", "batch", "bisect"), default="auto",
+                   help="minimum-time search: batched solves (vmap; fast on a GPU), bisection (one solve "
+                        "at a time; fast on a CPU) or auto (by the JAX backend; default)")
     p.add_argument("--out", metavar="DIR", help="output directory (default out/<name>)")
     p.add_argument("--json", metavar="FILE", help="also write the summary alone to FILE")
     p.add_argument("--animate", action="store_true", help="also write animation.gif")

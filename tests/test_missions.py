@@ -106,3 +106,28 @@ def test_example4_formation_square():
         assert np.linalg.norm(leg.x[1:, k, :2] - target[1:], axis=1).max() < 0.1
     # every leg ends with the followers at their places (valid: within 0.5 m)
     assert all(np.all(leg.terminal_position_error_m <= 0.5) for leg in res.legs)
+
+
+def test_minimum_time_strategies_agree():
+    """Bisection (one solve at a time) and the batched search reach the same bracket."""
+    mis = examples.example1("time", N=100)
+    batch = 4
+    lo, hi = mis.T_bounds
+    res_b = solve_time(mis, batch=batch, strategy="batch")
+    res_s = solve_time(mis, batch=batch, strategy="bisect")
+    assert res_b.valid and res_s.valid
+    resolution = (hi - lo) / ((batch - 1) * batch)
+    # each answer is valid and the other strategy found a T within one resolution below it invalid
+    assert abs(res_b.T - res_s.T) <= resolution + 1e-9
+    for res in (res_b, res_s):
+        Ts, ok = np.asarray(res.searched_T), np.asarray(res.searched_valid)
+        assert ok[np.isclose(Ts, res.T)].all()
+        assert not ok[Ts < res.T - 1e-9].any()  # nothing valid below the answer (validity monotone here)
+        assert (~ok & (Ts >= res.T - resolution - 1e-9)).any()  # a real bracket
+    assert len(res_s.searched_T) <= batch + int(np.ceil(np.log2(batch)))
+
+
+@pytest.mark.parametrize("strategy", ["fast", "", None, 3])
+def test_minimum_time_rejects_an_unknown_strategy(strategy):
+    with pytest.raises(ValueError, match="strategy"):
+        solve_time(examples.example1("time", N=100), strategy=strategy)

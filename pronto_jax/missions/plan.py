@@ -302,17 +302,54 @@ def search_T(mission: Mission, Ts, *, x0=None, goals=None, objective="time", sea
     return out
 
 
-def solve_time(mission: Mission, *, T_bounds=None, batch: int = 12, x0=None, goals=None) -> MissionResult:
+SEARCH_STRATEGIES = ("auto", "batch", "bisect")
+
+
+def search_strategy(strategy: str = "auto") -> str:
+    """The T-search strategy that ``strategy`` stands for on this machine.
+
+    ``"auto"`` is ``"bisect"`` when JAX runs on the CPU and ``"batch"`` on an
+    accelerator.  On a CPU a ``vmap``-ed batch costs the sum of its members (the
+    arithmetic of every member is done, and the batch runs as long as its slowest
+    member): the Example 1 search took 13.5 s as two batches of 12 and 4 s as a
+    bisection to the same resolution on the 2-core benchmark machine
+    (``pronto-bench``, case ``example1-time``).  On a GPU the members run in parallel.
+    """
+    if strategy not in SEARCH_STRATEGIES:
+        raise ValueError(f"strategy: expected one of {', '.join(map(repr, SEARCH_STRATEGIES))}, got {strategy!r}")
+    if strategy == "auto":
+        return "bisect" if jax.default_backend() == "cpu" else "batch"
+    return strategy
+
+
+def solve_time(mission: Mission, *, T_bounds=None, batch: int = 12, strategy: str = "auto", x0=None,
+               goals=None) -> MissionResult:
     """Minimum time: the smallest valid T in ``T_bounds`` (default ``mission.T_bounds``).
 
-    One batched solve over ``batch`` values of T spanning the bounds, then a
-    second batch refining inside the bracket ``(last invalid, first valid]``;
-    resolution ``(hi − lo) / ((batch − 1) batch)``.  Both batches share one
-    compiled program.  Reports the plan at the smallest valid T.
+    Validity is that of the verified plan at a fixed T (:class:`MissionResult`);
+    every T is solved from the mission's own guess, so a T gets the same verdict
+    whichever strategy visits it.  The search resolution is
+    ``(hi − lo) / ((batch − 1) batch)`` either way:
+
+    * ``strategy="batch"``: one batched (``vmap``) solve over ``batch`` values of T
+      spanning the bounds, then a second batch refining inside the bracket
+      ``(last invalid, first valid]``; both batches share one compiled program.
+    * ``strategy="bisect"``: one solve at a time, one compiled single solve: the
+      batch strategy's coarse grid of ``batch`` values from ``lo`` upwards, stopping
+      at its first valid T (the same coarse answer as the batch), then bisection of
+      the bracket ``(last invalid, first valid]`` down to the same resolution.  Like
+      the batch refinement it takes validity as monotone inside that bracket.
+    * ``"auto"`` (default): :func:`search_strategy` picks by the JAX backend.
+
+    Reports the plan at the smallest valid T found, with every T searched
+    (``searched_T``, ``searched_valid``).
     """
     if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 2:
         raise ValueError(f"batch: expected an integer >= 2, got {batch!r}")
+    how = search_strategy(strategy)
     lo, hi = mission.T_bounds if T_bounds is None else T_bounds
+    if how == "bisect":
+        return _bisect_time(mission, float(lo), float(hi), batch, x0, goals)
     clock = {}
     Ts1 = np.linspace(lo, hi, batch)
     sols, resims, mts = search_T(mission, Ts1, x0=x0, goals=goals, timing=clock)
@@ -345,6 +382,60 @@ def solve_time(mission: Mission, *, T_bounds=None, batch: int = 12, x0=None, goa
     if i == 0:
         res.message += f" (the lower bound {lo:g} s is already valid: the minimum time may be lower)"
     return res
+
+
+def _bisect_time(mission: Mission, lo: float, hi: float, batch: int, x0, goals) -> MissionResult:
+    """The ``strategy="bisect"`` search of :func:`solve_time`."""
+    resolution = (hi - lo) / ((batch - 1) * batch)
+    st = build.structure_of(mission)
+    opts = build.options(mission, search=True)
+    clock = {"compile": 0.0, "solve": 0.0}
+    searched_T, searched_valid = [], []
+
+    def at(T):
+        prob = build.build_problem(mission, T, x0=x0, objective="time", goals=goals)
+        g = build.guess(mission, T, x0=x0, goals=goals)
+        exe, compile_s = _compiled(_single_jit, (prob, g), dict(structure=st, options=opts))
+        t0 = time.perf_counter()
+        out = exe(prob, g)
+        jax.block_until_ready(out)
+        clock["compile"] += compile_s
+        clock["solve"] += time.perf_counter() - t0
+        valid = bool(out[2]["valid"])
+        searched_T.append(T), searched_valid.append(valid)
+        return out, valid
+
+    def done(T, out, note=""):
+        res = _result(mission, "time", T, *out, timing=(clock["compile"], clock["solve"]),
+                      searched_T=np.asarray(searched_T), searched_valid=np.asarray(searched_valid))
+        res.message += note
+        return res
+
+    # 1. the batch strategy's coarse grid, from the bottom up, to its first valid T (validity
+    #    need not be monotone over the whole range: a very long T can fail to converge)
+    Ts1 = np.linspace(lo, hi, batch)
+    best = None
+    for i, T in enumerate(Ts1):
+        out, ok = at(float(T))
+        if ok:
+            best = out
+            break
+    if best is None:
+        res = done(float(Ts1[-1]), out)
+        res.message = f"no valid plan for T in [{lo:g}, {hi:g}] s; showing T = {hi:g} s ({res.message})"
+        return res
+    if i == 0:
+        return done(lo, best, f" (the lower bound {lo:g} s is already valid: the minimum time may be lower)")
+    # 2. bisection of the bracket (Ts1[i-1], Ts1[i]] down to the batch refinement's resolution
+    bad, good = float(Ts1[i - 1]), float(Ts1[i])
+    while good - bad > resolution * (1 + 1e-9):
+        mid = 0.5 * (bad + good)
+        out, ok = at(mid)
+        if ok:
+            good, best = mid, out
+        else:
+            bad = mid
+    return done(good, best)
 
 
 def tradeoff(mission: Mission, Ts) -> dict:
