@@ -1,4 +1,4 @@
-"""Solving missions: minimum energy at a given T, minimum time by a batched T search,
+"""Solving missions: minimum energy at a given T, minimum time by a T search (bisection or batched),
 the energy-time trade-off, and way-point chains; every plan verified.
 
 A plan is *valid* when the solve converged, every vehicle ends within 0.5 m and
