@@ -132,11 +132,106 @@ def grid(T, N: int):
     return T * tau, T / N
 
 
+# -- separable dynamics: coloured derivatives, block-wise chain rule -----------------------------
+class BlockLayout(NamedTuple):
+    """Static index tables for the derivatives of a separable ``f`` (all numpy, built once).
+
+    Block ``b`` owns the states ``xs_b`` and inputs ``us_b``.  Its local, padded z-layout is
+    ``(x slots 0 … NX-1, u slots NX … NX+NU-1)`` with ``NX``/``NU`` the largest block's
+    counts, ``W = NX + NU``.  Seed ``c`` (``seeds (W, n+m)``) has a 1 at slot ``c`` of every
+    block that has one: the blocks touch disjoint z-indices, so one directional
+    derivative of the stacked ``f`` carries column ``c`` of every block at once.
+
+    ``x_index (nb, NX)`` / ``z_index (nb, W)``: the global state / z-index of each slot
+    (``n`` / ``n+m`` for an empty slot: a zero appended there).  ``dense_fz (n, n+m)`` and
+    ``dense_zz (n+m, n+m)``: for each dense entry, its flat index in a ``(nb, NX, W)`` /
+    ``(nb, W, W)`` block array, or that array's size (a zero appended) off the blocks.
+    ``x_flat (n,)``: each state's flat index in an ``(nb, NX)`` array.
+    """
+
+    seeds: np.ndarray
+    x_index: np.ndarray
+    z_index: np.ndarray
+    dense_fz: np.ndarray
+    dense_zz: np.ndarray
+    x_flat: np.ndarray
+    nx: int
+    nu: int
+
+
+@functools.lru_cache(maxsize=None)
+def block_layout(blocks: tuple, n: int, m: int) -> BlockLayout:
+    """The :class:`BlockLayout` of ``blocks`` (``((state_indices, input_indices), …)``) for ``n``, ``m``.
+
+    Raises ``ValueError`` (naming ``separable``) unless the blocks partition
+    ``range(n)`` and ``range(m)``: it runs at trace time, where ``m`` (from the guess)
+    is known even when the Problem had no ``n_inputs``.
+    """
+    xs_all = sorted(int(i) for xs, _ in blocks for i in xs)
+    us_all = sorted(int(j) for _, us in blocks for j in us)
+    if xs_all != list(range(n)):
+        raise ValueError(f"separable: expected the blocks' state indices to partition range({n}) (every "
+                         f"state of x (n={n}) in exactly one block), got {xs_all}")
+    if us_all != list(range(m)):
+        raise ValueError(f"separable: expected the blocks' input indices to partition range({m}) (every "
+                         f"input of u (m={m}) in exactly one block), got {us_all}")
+    nb = len(blocks)
+    NX = max(len(xs) for xs, _ in blocks)
+    NU = max(len(us) for _, us in blocks)
+    W = NX + NU
+    seeds = np.zeros((W, n + m))
+    x_index = np.full((nb, NX), n, dtype=np.int32)
+    z_index = np.full((nb, W), n + m, dtype=np.int32)
+    slot = np.zeros(n + m, dtype=np.int64)  # each z-index's padded slot in its block
+    owner = np.zeros(n + m, dtype=np.int64)  # each z-index's block
+    for b, (xs, us) in enumerate(blocks):
+        for k, i in enumerate(xs):
+            seeds[k, i] = 1.0
+            x_index[b, k] = z_index[b, k] = i
+            slot[i], owner[i] = k, b
+        for k, j in enumerate(us):
+            seeds[NX + k, n + j] = 1.0
+            z_index[b, NX + k] = n + j
+            slot[n + j], owner[n + j] = NX + k, b
+    same = owner[:, None] == owner[None, :]
+    dense_zz = np.where(same, owner[:, None] * W * W + slot[:, None] * W + slot[None, :], nb * W * W)
+    dense_fz = np.where(same[:n], owner[:n, None] * NX * W + slot[:n, None] * W + slot[None, :], nb * NX * W)
+    x_flat = owner[:n] * NX + slot[:n]
+    return BlockLayout(seeds, x_index, z_index, dense_fz.astype(np.int32), dense_zz.astype(np.int32),
+                       x_flat.astype(np.int32), NX, NU)
+
+
+def _layout_for(blocks, n, m):
+    return None if blocks is None else block_layout(tuple(blocks), n, m)
+
+
+def _gather_pad(a, index, axis):
+    """``a`` indexed by ``index`` along ``axis``, an index of ``a.shape[axis]`` reading a zero."""
+    pad = [(0, 0)] * a.ndim
+    pad[axis] = (0, 1)
+    return jnp.take(jnp.pad(a, pad), index, axis=axis)
+
+
+def _to_dense(blocks_arr, index):
+    """A dense matrix from its ``(nb, ·, ·)`` blocks by the static flat ``index`` (zero off-block)."""
+    return _gather_pad(blocks_arr.reshape(-1), index, 0)
+
+
+def _block_jacobian(f, x, u, t, params, lay: BlockLayout):
+    """Block ``b`` of ``f_z`` as ``(nb, NX, W)``: ``W`` coloured JVPs of the stacked ``f``."""
+    n = x.shape[0]
+    seeds = jnp.asarray(lay.seeds, dtype=x.dtype)
+    Y = jax.vmap(lambda sd: jax.jvp(lambda xx, uu: f(xx, uu, t, params), (x, u), (sd[:n], sd[n:]))[1])(seeds)
+    return jnp.moveaxis(_gather_pad(Y, lay.x_index, 1), 0, -1)  # Y[c, x_index[b, r]] -> (nb, NX, W)
+
+
 class Stages(NamedTuple):
     """What one RK step's derivatives need from its stages (for one grid point).
 
     ``X (s, n)`` the stage states, ``fz (s, n, n+m)`` the Jacobians of ``f`` there,
     ``J (s, n+m, n+m)`` the Jacobian of ``(X_i, u)`` with respect to ``z = (x, u)``.
+    With ``blocks`` (separable ``f``) ``fz (s, nb, NX, W)`` and ``J (s, nb, W, W)`` hold
+    only the blocks, in the padded layout of :class:`BlockLayout`.
     """
 
     X: jax.Array
@@ -144,19 +239,48 @@ class Stages(NamedTuple):
     J: jax.Array
 
 
-def rk_linearize(f, x, u, t, h, params, tab: Tableau):
+def rk_linearize(f, x, u, t, h, params, tab: Tableau, blocks=None):
     """``A = ∂F/∂x``, ``B = ∂F/∂u`` of one RK step, by the chain rule over the stages.
 
     ``G_i = ∂k_i/∂z = f_z(X_i, u) J_i``, ``J_i = [[I + h Σ_{j<i} a_ij G_j], [0 I]]``,
     ``[A B] = [I 0] + h Σ_i b_i G_i``.  Only the Jacobian of the continuous ``f``
     is differentiated, never the composed step (a much smaller program).
     Returns ``(A (n, n), B (n, m), Stages)``.
+
+    ``blocks``: the separable structure of ``f`` (``Problem.separable``:
+    ``((state_indices, input_indices), …)``).  Then ``f_z``, every ``G_i``, ``J_i`` and
+    ``[A B]`` have the same block structure, so ``f_z`` comes from ``W`` (largest
+    block width) coloured JVPs instead of ``n + m``, and the chain rule runs on the
+    blocks (batched small matrix products) instead of dense ``n × (n+m)`` matrices:
+    O(V) work instead of O(V²)–O(V³) for V stacked vehicles.  Only ``A``, ``B`` are
+    made dense.  Exact only if ``f`` really is separable as declared: a wrong
+    declaration silently drops the cross terms (see
+    :func:`pronto_jax.problem.check_separable`).
     """
     n, m = x.shape[0], u.shape[0]
     s = len(tab.b)
-    jac = jax.jacfwd(lambda xx, uu, tt: f(xx, uu, tt, params), argnums=(0, 1))
-    top0 = jnp.concatenate([jnp.eye(n), jnp.zeros((n, m))], axis=1)
-    bottom = jnp.concatenate([jnp.zeros((m, n)), jnp.eye(m)], axis=1)
+    lay = _layout_for(blocks, n, m)
+    if lay is None:
+        jac = jax.jacfwd(lambda xx, uu, tt: f(xx, uu, tt, params), argnums=(0, 1))
+        top0 = jnp.concatenate([jnp.eye(n), jnp.zeros((n, m))], axis=1)
+        bottom = jnp.concatenate([jnp.zeros((m, n)), jnp.eye(m)], axis=1)
+
+        def fz_at(Xi, ti):
+            fx, fu = jac(Xi, u, ti)
+            return jnp.concatenate([fx, fu], axis=1)
+
+        def matmul(a, b):
+            return a @ b
+    else:
+        nb, NX, NU = lay.x_index.shape[0], lay.nx, lay.nu
+        top0 = jnp.broadcast_to(jnp.eye(NX, NX + NU, dtype=x.dtype), (nb, NX, NX + NU))
+        bottom = jnp.broadcast_to(jnp.eye(NU, NX + NU, NX, dtype=x.dtype), (nb, NU, NX + NU))
+
+        def fz_at(Xi, ti):
+            return _block_jacobian(f, Xi, u, ti, params, lay)
+
+        def matmul(a, b):
+            return jnp.einsum("bij,bjk->bik", a, b)
     Xs, fzs, Js, ks, Gs = [], [], [], [], []
     for i in range(s):
         Xi, top = x, top0
@@ -166,28 +290,48 @@ def rk_linearize(f, x, u, t, h, params, tab: Tableau):
                 top = top + (h * tab.a[i, j]) * Gs[j]
         ti = t + tab.c[i] * h
         ki = f(Xi, u, ti, params)
-        fx, fu = jac(Xi, u, ti)
-        fz = jnp.concatenate([fx, fu], axis=1)
-        Ji = jnp.concatenate([top, bottom], axis=0)
-        Xs.append(Xi), fzs.append(fz), Js.append(Ji), ks.append(ki), Gs.append(fz @ Ji)
+        fz = fz_at(Xi, ti)
+        Ji = jnp.concatenate([top, bottom], axis=-2)
+        Xs.append(Xi), fzs.append(fz), Js.append(Ji), ks.append(ki), Gs.append(matmul(fz, Ji))
     AB = top0 + h * sum(float(tab.b[i]) * Gs[i] for i in range(s) if tab.b[i] != 0.0)
+    if lay is not None:
+        AB = _to_dense(AB, lay.dense_fz)
     return AB[:, :n], AB[:, n:], Stages(jnp.stack(Xs), jnp.stack(fzs), jnp.stack(Js))
 
 
-def rk_weighted_hessian(f, stages: Stages, u, t, h, params, tab: Tableau, q):
+def rk_weighted_hessian(f, stages: Stages, u, t, h, params, tab: Tableau, q, blocks=None):
     """``∇²_z (qᵀ F(z))`` of one RK step from its stages (the second-order adjoint).
 
     Stage adjoints ``μ_i = h b_i q + h Σ_{j>i} a_ji f_x(X_j)ᵀ μ_j``; then
     ``∇²(qᵀF) = Σ_i J_iᵀ ∇²_{(x,u)}(μ_iᵀ f)(X_i, u) J_i``.
+
+    ``blocks`` (as in :func:`rk_linearize`, whose block-form ``stages`` it needs):
+    ``μᵀf = Σ_b μ_bᵀ f_b(z_b)`` has a block-diagonal Hessian in ``z``, so it comes from
+    ``W`` Hessian-vector products (forward over reverse) with the coloured seeds
+    instead of a dense ``jax.hessian``, and the adjoints and ``J_iᵀ H J_i`` run block by
+    block; only the result is made dense.
     """
     n = stages.X.shape[-1]
+    m = u.shape[-1]
     s = len(tab.b)
+    lay = _layout_for(blocks, n, m)
+    if lay is None:
+        qq = q
+
+        def fx_t_mu(fz, mu):
+            return fz[:, :n].T @ mu
+    else:
+        NX = lay.nx
+        qq = _gather_pad(q, lay.x_index, 0)  # (nb, NX)
+
+        def fx_t_mu(fz, mu):
+            return jnp.einsum("bri,br->bi", fz[:, :, :NX], mu)
     mus = [None] * s
     for i in reversed(range(s)):
-        mu = h * float(tab.b[i]) * q
+        mu = h * float(tab.b[i]) * qq
         for j in range(i + 1, s):
             if tab.a[j, i] != 0.0:
-                mu = mu + (h * tab.a[j, i]) * (stages.fz[j][:, :n].T @ mus[j])
+                mu = mu + (h * tab.a[j, i]) * fx_t_mu(stages.fz[j], mus[j])
         mus[i] = mu
     mu = jnp.stack(mus)
 
@@ -195,5 +339,18 @@ def rk_weighted_hessian(f, stages: Stages, u, t, h, params, tab: Tableau, q):
         return mu_i @ f(z[:n], z[n:], ti, params)
 
     z = jnp.concatenate([stages.X, jnp.broadcast_to(u, (s,) + u.shape)], axis=1)
-    H = jax.vmap(jax.hessian(weighted_f))(z, t + jnp.asarray(tab.c) * h, mu)
-    return jnp.einsum("sai,sab,sbj->ij", stages.J, H, stages.J)
+    tc = t + jnp.asarray(tab.c) * h
+    if lay is None:
+        H = jax.vmap(jax.hessian(weighted_f))(z, tc, mu)
+        return jnp.einsum("sai,sab,sbj->ij", stages.J, H, stages.J)
+    seeds = jnp.asarray(lay.seeds, dtype=z.dtype)
+    grad = jax.grad(weighted_f)
+
+    def block_hessian(zi, ti, mu_i):
+        Y = jax.vmap(lambda sd: jax.jvp(lambda zz: grad(zz, ti, mu_i), (zi,), (sd,))[1])(seeds)
+        return jnp.moveaxis(_gather_pad(Y, lay.z_index, 1), 0, -1)  # Y[c, z_index[b, a]] -> (nb, W, W)
+
+    mu_dense = mu.reshape(s, -1)[:, lay.x_flat]  # (s, n)
+    H = jax.vmap(block_hessian)(z, tc, mu_dense)  # (s, nb, W, W)
+    Wb = jnp.einsum("sbai,sbac,sbcj->bij", stages.J, H, stages.J)
+    return _to_dense(Wb, lay.dense_zz)

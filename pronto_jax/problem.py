@@ -19,6 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import discretize
+
 
 def _is_concrete(a) -> bool:
     return not isinstance(a, jax.core.Tracer)
@@ -30,6 +32,52 @@ def _as_data(v):
     if isinstance(v, (int, float, np.ndarray, np.generic)) and not isinstance(v, (bool, np.bool_)):
         return jnp.asarray(v)
     return v
+
+
+def _index_list(v, what):
+    if isinstance(v, (str, bytes, dict)) or not hasattr(v, "__iter__"):
+        raise ValueError(f"separable: expected {what} as a sequence of integers, got {v!r}")
+    out = []
+    for i in v:
+        if isinstance(i, (bool, np.bool_)) or not isinstance(i, (int, np.integer)):
+            raise ValueError(f"separable: expected {what} as a sequence of integers, got {v!r}")
+        out.append(int(i))
+    return tuple(out)
+
+
+def _check_separable_arg(separable, n: int, m: Optional[int]):
+    """``separable`` validated and made hashable: a tuple of ``(states, inputs)`` int tuples.
+
+    Hashable because it is static: part of the pytree's aux data (the jit cache key).
+    Without ``n_inputs`` the input indices must still partition ``range(M)`` for the
+    ``M`` inputs they name; the discretization re-checks against the actual ``m``.
+    """
+    if separable is None:
+        return None
+    if isinstance(separable, (str, bytes, dict)) or not hasattr(separable, "__iter__"):
+        raise ValueError(f"separable: expected None or a sequence of (state_indices, input_indices) "
+                         f"pairs, got {type(separable).__name__}")
+    blocks = []
+    for b, blk in enumerate(separable):
+        if isinstance(blk, (str, bytes, dict)) or not hasattr(blk, "__len__") or len(blk) != 2:
+            raise ValueError(f"separable: expected block {b} as a pair (state_indices, input_indices), got {blk!r}")
+        xs = _index_list(blk[0], f"the state indices of block {b}")
+        us = _index_list(blk[1], f"the input indices of block {b}")
+        if not xs and not us:
+            raise ValueError(f"separable: expected block {b} to have at least one state or input, got neither")
+        blocks.append((xs, us))
+    if not blocks:
+        raise ValueError("separable: expected at least one block, got an empty sequence")
+    xs = sorted(i for blk in blocks for i in blk[0])
+    us = sorted(j for blk in blocks for j in blk[1])
+    if xs != list(range(n)):
+        raise ValueError(f"separable: expected the state indices to partition range({n}) (every state of "
+                         f"x0 in exactly one block), got {xs}")
+    mm = len(us) if m is None else m
+    if us != list(range(mm)):
+        raise ValueError(f"separable: expected the input indices to partition range({mm}) (every input in "
+                         f"exactly one block), got {us}")
+    return tuple(blocks)
 
 
 @jax.tree_util.register_pytree_node_class
@@ -50,6 +98,18 @@ class Problem:
         hockey_stick: ``bool`` or a sequence of ``k`` bools: which constraints
             pass through the hockey stick ``σ`` before the barrier (use it for
             constraints that grow without bound, e.g. obstacle distances).
+        separable: optional block structure of ``dynamics``: a sequence of pairs
+            ``(state_indices, input_indices)`` declaring that the rows
+            ``state_indices`` of ``f`` depend only on those states and inputs (and
+            on ``t`` and ``params``), e.g. one pair per vehicle of a stacked fleet.
+            The blocks must partition ``range(n)`` and ``range(m)`` (a block may have
+            no inputs).  The derivatives of ``f`` and of the RK step are then
+            computed block by block: ``W`` (the widest block's states + inputs)
+            coloured directional derivatives instead of ``n + m``, and small
+            per-block matrix products instead of dense ones (O(V) instead of
+            O(V²) or worse for V stacked vehicles).  The declaration is trusted: if
+            ``f`` is *not* separable so, the derivatives (and hence the solve) are
+            wrong; :func:`check_separable` tests it at given points.
 
     All checks that can be made on concrete data are made here and raise
     ``ValueError`` naming the argument.
@@ -68,6 +128,7 @@ class Problem:
         constraints: Optional[Callable] = None,
         n_inputs: Optional[int] = None,
         hockey_stick=False,
+        separable=None,
     ):
         for name, fn in (("dynamics", dynamics), ("running_cost", running_cost), ("terminal_cost", terminal_cost)):
             if not callable(fn):
@@ -110,6 +171,7 @@ class Problem:
         self.params = jax.tree.map(_as_data, params)
         self.n_inputs = n_inputs
         self.hockey_stick = hockey_stick if isinstance(hockey_stick, bool) else tuple(bool(b) for b in hockey_stick)
+        self.separable = _check_separable_arg(separable, self.n_states, n_inputs)
         if n_inputs is not None:
             self.check_shapes(n_inputs)
 
@@ -171,7 +233,7 @@ class Problem:
     def tree_flatten(self):
         children = (self.x0, self.T, self.params)
         aux = (self.dynamics, self.running_cost, self.terminal_cost, self.constraints,
-               self.N, self.n_inputs, self.hockey_stick)
+               self.N, self.n_inputs, self.hockey_stick, self.separable)
         return children, aux
 
     @classmethod
@@ -179,7 +241,7 @@ class Problem:
         obj = object.__new__(cls)  # no validation: leaves may be tracers or placeholders
         obj.x0, obj.T, obj.params = children
         (obj.dynamics, obj.running_cost, obj.terminal_cost, obj.constraints,
-         obj.N, obj.n_inputs, obj.hockey_stick) = aux
+         obj.N, obj.n_inputs, obj.hockey_stick, obj.separable) = aux
         return obj
 
     def replace(self, **changes) -> "Problem":
@@ -187,7 +249,7 @@ class Problem:
         kwargs = dict(
             dynamics=self.dynamics, running_cost=self.running_cost, terminal_cost=self.terminal_cost,
             x0=self.x0, T=self.T, N=self.N, params=self.params, constraints=self.constraints,
-            n_inputs=self.n_inputs, hockey_stick=self.hockey_stick,
+            n_inputs=self.n_inputs, hockey_stick=self.hockey_stick, separable=self.separable,
         )
         unknown = set(changes) - set(kwargs)
         if unknown:
@@ -197,4 +259,37 @@ class Problem:
 
     def __repr__(self) -> str:
         return (f"Problem(n={self.n_states}, m={self.n_inputs}, N={self.N}, T={self.T}, "
-                f"constraints={'yes' if self.constraints else 'no'})")
+                f"constraints={'yes' if self.constraints else 'no'}"
+                + (f", separable={len(self.separable)} blocks" if self.separable else "") + ")")
+
+
+def check_separable(problem: Problem, x, u, t=0.0, *, rtol: float = 1e-12):
+    """Check ``problem.separable`` against the dense Jacobian of ``dynamics`` at given points.
+
+    ``x (n,)`` or ``(K, n)``, ``u (m,)`` or ``(K, m)``: the points (e.g. a guess or a
+    solution's trajectory); ``t`` a scalar or ``(K,)``.  Raises ``ValueError`` naming
+    ``separable`` if ``f_z`` has an entry above ``rtol · max|f_z|`` outside the declared
+    blocks at any point; returns that largest off-block entry otherwise.  A point check
+    cannot prove separability (a cross term may vanish there), but it catches a wrong
+    declaration cheaply; use points with moving vehicles, not a fleet at rest.
+    """
+    if problem.separable is None:
+        return 0.0
+    x = jnp.atleast_2d(jnp.asarray(x, dtype=jnp.float64))
+    u = jnp.atleast_2d(jnp.asarray(u, dtype=jnp.float64))
+    if x.shape[0] != u.shape[0]:
+        raise ValueError(f"u: expected as many points as x ({x.shape[0]}), got {u.shape[0]}")
+    n, m = x.shape[1], u.shape[1]
+    t = jnp.broadcast_to(jnp.asarray(t, dtype=jnp.float64), (x.shape[0],))
+    lay = discretize.block_layout(problem.separable, n, m)
+    jac = jax.jit(jax.vmap(jax.jacfwd(lambda z, tt, p: problem.dynamics(z[:n], z[n:], tt, p)), (0, 0, None)))
+    fz = np.asarray(jac(jnp.concatenate([x, u], axis=1), t, problem.params))
+    off = lay.dense_fz == lay.x_index.size * (lay.nx + lay.nu)
+    worst = float(np.max(np.abs(fz[:, off]), initial=0.0))
+    scale = float(np.max(np.abs(fz), initial=0.0))
+    if not np.isfinite(worst) or worst > rtol * max(scale, 1e-300):
+        k, i, j = np.unravel_index(np.argmax(np.where(off, np.abs(fz), -1.0)), fz.shape)
+        zname = f"x[{j}]" if j < n else f"u[{j - n}]"
+        raise ValueError(f"separable: the declared blocks do not match the dynamics: row {i} of f depends "
+                         f"on {zname} (|df/dz| = {abs(fz[k, i, j]):.3g} at point {k}), outside its block")
+    return worst

@@ -88,11 +88,13 @@ def discretization(problem: Problem, integrator="rk4", hockey=()) -> Discretizat
         run = jax.vmap(running, (0, 0, 0, None, None))(x[:-1], u, t[:-1], eps, delta)
         return h * jnp.sum(run) + terminal(x[-1])
 
+    blocks = problem.separable  # static: the separable structure of f (None: dense derivatives)
+
     def linearize(x, u, tk):
-        return discretize.rk_linearize(f, x, u, tk, h, p, tab)
+        return discretize.rk_linearize(f, x, u, tk, h, p, tab, blocks)
 
     def weighted_hessian(stages, u, tk, q):
-        return discretize.rk_weighted_hessian(f, stages, u, tk, h, p, tab, q)
+        return discretize.rk_weighted_hessian(f, stages, u, tk, h, p, tab, q, blocks)
 
     raw = None if c is None else (lambda x, u, tk: c(x, u, tk, p))
     return Discretization(t, h, step, running, terminal, cost, raw, linearize, weighted_hessian)

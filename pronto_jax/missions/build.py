@@ -2,7 +2,8 @@
 
 State ``X = (x_1, …, x_V)`` with each ``x_i = (x, y, ψ, u_r, v_r, r)``, inputs
 ``U = (n_ps,1, n_sb,1, …)``.  The per-vehicle Medusa dynamics are evaluated with
-``vmap`` over the vehicles (one parameter set each: heterogeneous fleets).
+``vmap`` over the vehicles (one parameter set each: heterogeneous fleets), so the
+stacked dynamics are separable by vehicle (``Problem.separable``, :func:`vehicle_blocks`).
 
     l = w_E Σ_i P_i(u_i) / 1000  +  w_F Σ_{i≠leader} ‖p_i − p_w,i‖²     (kW; formation eqs. 32-35)
     m = Σ_i w_p ‖p_i(T) − p_goal,i‖² + w_ψ · 2 (1 − cos(ψ_i(T) − ψ_goal,i))
@@ -165,7 +166,21 @@ def build_problem(mission: Mission, T=None, *, x0=None, objective=None, goals=No
         raise ValueError("T: the final time is needed to build a mission problem")
     x0 = initial_state(mission) if x0 is None else x0
     return Problem(f, l, m, x0, T, mission.N, mission_params(mission, objective=objective, goals=goals),
-                   constraints=c, n_inputs=NU * mission.n_vehicles, hockey_stick=hockey)
+                   constraints=c, n_inputs=NU * mission.n_vehicles, hockey_stick=hockey,
+                   separable=vehicle_blocks(mission.n_vehicles) if mission.n_vehicles > 1 else None)
+
+
+@functools.lru_cache(maxsize=None)
+def vehicle_blocks(V: int):
+    """``Problem.separable`` of a stacked fleet: vehicle i owns states 6i…6i+5 and inputs 2i, 2i+1.
+
+    Exact because the stacked ``f`` (see :func:`functions`) is a ``vmap`` of one
+    vehicle's dynamics over its own ``(x_i, u_i)``; the current is evaluated at the
+    vehicle's own position.  Vehicles interact only through the costs (formation) and
+    constraints (collisions), never through ``f``.  (A single vehicle is one dense
+    block: :func:`build_problem` declares nothing then, as it would gain nothing.)
+    """
+    return tuple((tuple(range(NX * i, NX * (i + 1))), tuple(range(NU * i, NU * (i + 1)))) for i in range(V))
 
 
 def options(mission: Mission, *, search: bool = False) -> Options:
