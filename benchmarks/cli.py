@@ -220,15 +220,34 @@ def _backtracks(steps, options):
 # --------------------------------------------------------------------------- energy cases
 
 
+def coarse_factor(N: int, coarse_steps: int = 100) -> int:
+    """The largest factor ``k`` of ``N`` with ``N / k >= coarse_steps`` (``Options.coarse``)."""
+    return max([k for k in range(1, N + 1) if N % k == 0 and N // k >= coarse_steps] or [1])
+
+
 def bench_energy_case(case, *, N, repeats, cache, hard=True, first_order="lbfgs", first_order_iters=1000,
-                      ipopt=True) -> dict:
+                      ipopt=True, coarse=True) -> dict:
     import numpy as np
+
+    import pronto_jax as pj
 
     from . import peers
     mis, prob, g, opts, x0, goals = case.problem(N)
     _log(f"{case.name}: N={prob.N}, T={float(prob.T):.3f}: PRONTO (compile + {repeats} warm solves)")
     pr, sol = run_pronto_cached(cache, prob, g, opts, repeats)
     runs, failed = [pr], []
+    kc = coarse_factor(prob.N)
+    if coarse and kc > 1:
+        # PRONTO with the coarse-to-fine start (Options.coarse): the same full-grid problem
+        _log(f"{case.name}: PRONTO with Options(coarse={kc}) (a first solve on N/{kc} = {prob.N // kc} steps)")
+        prc, _ = run_pronto_cached(cache, prob, g, opts.replace(coarse=kc), repeats)
+        xg, ug = g
+        coarse_sol = pj.solve(prob.replace(N=prob.N // kc), (xg[::kc], ug.reshape(prob.N // kc, kc, -1).mean(1)),
+                              options=opts)
+        prc.solver = f"pronto-coarse{kc}"
+        prc.extra.update(coarse=kc, coarse_iterations=int(coarse_sol.iterations), fine_iterations=prc.iterations)
+        prc.iterations = int(coarse_sol.iterations) + prc.iterations  # coarse + full grid
+        runs.append(prc)
     eps, delta = pr.extra["eps"], pr.extra["delta"]
     ie_run = None
     out = dict(name=case.name, kind="energy", description=case.description, N=prob.N, T=float(prob.T),
@@ -830,7 +849,7 @@ def main(argv=None) -> int:
         if isinstance(case, cases_mod.EnergyCase):
             r = guarded(name, lambda: bench_energy_case(
                 case, N=N_case, repeats=repeats, cache=cache, hard=hard, first_order=first_order,
-                first_order_iters=args.first_order_iters))
+                first_order_iters=args.first_order_iters, coarse=not q))
         else:
             r = guarded(name, lambda: bench_time_case(case, repeats=repeats, N=N_case))
         if r is not None:

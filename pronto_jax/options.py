@@ -30,6 +30,20 @@ class Options:
         first_stage: the continuation stage to start from (0, the default: the
             first; −1: the last — for a warm start from a converged solution of a
             nearby problem, e.g. in an outer optimisation loop or a re-plan).
+        coarse: coarse-to-fine start (1, the default: off).  With ``coarse = k``
+            (a factor of ``N`` leaving at least 2 steps) the problem is first solved
+            on the grid of ``N / k`` steps (the guess averaged onto it, the whole
+            barrier continuation), and its solution, interpolated back (states
+            linearly, inputs held), starts the solve on the full grid at the last
+            barrier stage; a coarse solve that did not converge starts the full
+            continuation instead.  The optimum is the full grid's, as without it;
+            most of the iterations run on the cheaper grid.  Whether it pays depends
+            on the problem (``pronto-bench``, about 100 coarse steps): Example 1
+            (N = 500, ``coarse=5``) 0.08 s CPU instead of 0.17 s, Example 2 and
+            Example 4 about 20 % faster, Example 3 20 % slower (its full-grid polish
+            still takes 12 iterations); a grid too coarse to resolve the mission
+            costs more than it saves.  ``iterations`` and the history are those of
+            the full grid; the coarse solve adds one more compiled program.
         divergence_threshold: an iterate with ``|x| >`` this is treated as diverged.
         integrator: "rk4" (default), "tsit5", "heun", "euler" or a diffrax.AbstractERK.
     """
@@ -49,6 +63,7 @@ class Options:
     delta_end: float = 1e-2
     barrier_stages: int = 4
     first_stage: int = 0
+    coarse: int = 1
     divergence_threshold: float = 1e10
     integrator: Any = "rk4"
 
@@ -64,7 +79,7 @@ class Options:
             positive(name)
         positive("armijo_c", 0.0, 1.0, open_hi=True)
         positive("armijo_beta", 0.0, 1.0, open_hi=True)
-        for name in ("max_iter", "max_backtracks", "barrier_stages"):
+        for name in ("max_iter", "max_backtracks", "barrier_stages", "coarse"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"Options.{name}: expected a positive integer, got {v!r}")

@@ -329,4 +329,31 @@ def solve(problem: Problem, guess=None, *, options: Optional[Options] = None) ->
     hockey = tuple(bool(b) for b in problem.hockey_mask(k)) if k else ()
     cfg = _Config(int(options.max_iter), int(options.max_backtracks), len(eps),
                   options.integrator, bool(from_curve), hockey)
+    c = int(options.coarse)
+    if c > 1:
+        N = problem.N
+        if N % c or N // c < 2:
+            raise ValueError(f"options.coarse: expected a factor of N = {N} leaving at least 2 coarse steps, got {c}")
+        alpha, mu, data = _coarse_start(problem, alpha, mu, data, cfg, c)
+        cfg = cfg._replace(from_curve=True)
     return _pronto(problem, alpha, mu, data, cfg)
+
+
+def _coarse_start(problem: Problem, alpha, mu, data, cfg: _Config, c: int):
+    """``Options.coarse``: solve on every ``c``-th grid point, interpolate back.
+
+    Returns the full grid's start ``(alpha, mu, data)``: the coarse solution's
+    states interpolated linearly, its inputs held over each coarse step, and the
+    first barrier stage set to the last one if the coarse solve converged.
+    """
+    N = problem.N
+    Nc = N // c
+    alpha_c = alpha[::c]
+    mu_c = jnp.mean(mu.reshape(Nc, c, -1), axis=1)
+    coarse = _pronto(problem.replace(N=Nc), alpha_c, mu_c, data, cfg)
+    s = (jnp.arange(c) / c)[None, :, None]
+    x_fine = (coarse.x[:-1, None, :] * (1.0 - s) + coarse.x[1:, None, :] * s).reshape(N, -1)
+    alpha = jnp.concatenate([x_fine, coarse.x[-1:]], axis=0)
+    mu = jnp.repeat(coarse.u, c, axis=0)
+    data = dict(data, first_stage=jnp.where(coarse.converged, cfg.stages - 1, data["first_stage"]))
+    return alpha, mu, data

@@ -257,3 +257,26 @@ def test_warm_start_at_the_last_barrier_stage_reaches_the_same_optimum():
     assert warm.status_name == "converged" and ref.status_name == "converged"
     assert int(warm.iterations) < int(ref.iterations)
     assert abs(float(warm.cost) - float(ref.cost)) <= 1e-8 * abs(float(ref.cost))
+
+
+# -- coarse-to-fine start (Options.coarse) ----------------------------------------------
+@pytest.mark.parametrize("constrained", [False, True])
+def test_coarse_start_reaches_the_full_grid_optimum(constrained):
+    prob = pendulum(constrained=constrained)
+    guess = jnp.full((200, 1), 0.1)
+    plain = pj.solve(prob, guess)
+    fine = pj.solve(prob, guess, options=pj.Options(coarse=5))
+    assert plain.status_name == fine.status_name == "converged"
+    # the optimum of the same (full-grid) problem: the first-order condition holds there too
+    assert abs(float(fine.cost) - float(plain.cost)) <= 1e-8 * abs(float(plain.cost))
+    np.testing.assert_allclose(np.asarray(fine.u), np.asarray(plain.u), atol=1e-4)
+    # the full grid only polishes the interpolated coarse optimum
+    assert int(fine.iterations) < int(plain.iterations)
+    if constrained:  # it started at the last barrier stage
+        assert np.all(np.asarray(fine.history.eps)[: int(fine.iterations)] == float(plain.eps))
+
+
+@pytest.mark.parametrize("coarse", [3, 200, 0, 2.0, True])
+def test_coarse_start_rejects_bad_factors(coarse):
+    with pytest.raises(ValueError, match="coarse"):
+        pj.solve(pendulum(), jnp.full((200, 1), 0.1), options=pj.Options(coarse=coarse))
