@@ -38,11 +38,11 @@ class Options:
             barrier stage; a coarse solve that did not converge starts the full
             continuation instead.  The optimum is the full grid's, as without it;
             most of the iterations run on the cheaper grid.  Whether it pays depends
-            on the problem (``pronto-bench``, about 100 coarse steps): Example 1
-            (N = 500, ``coarse=5``) 0.08 s CPU instead of 0.17 s, Example 2 and
-            Example 4 about 20 % faster, Example 3 20 % slower (its full-grid polish
-            still takes 12 iterations); a grid too coarse to resolve the mission
-            costs more than it saves.  ``iterations`` and the history are those of
+            on the problem (``pronto-bench``, about 100 coarse steps, BENCHMARKS.md):
+            Example 1 (N = 500, ``coarse=5``) 0.062 s warm instead of 0.139 s,
+            Example 2 0.111 s instead of 0.187 s, Example 3 about the same (its
+            full-grid polish still takes 12 iterations), Example 4 leg 1 slower; a
+            grid too coarse to resolve the mission costs more than it saves.  ``iterations`` and the history are those of
             the full grid; the coarse solve adds one more compiled program.
         divergence_threshold: an iterate with ``|x| >`` this is treated as diverged.
         integrator: "rk4" (default), "tsit5", "heun", "euler" or a diffrax.AbstractERK.
