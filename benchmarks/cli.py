@@ -230,6 +230,7 @@ def bench_energy_case(case, *, N, repeats, cache, hard=True, first_order="lbfgs"
     import numpy as np
 
     import pronto_jax as pj
+    from pronto_jax.solver import coarsen_guess
 
     from . import peers
     mis, prob, g, opts, x0, goals = case.problem(N)
@@ -241,9 +242,7 @@ def bench_energy_case(case, *, N, repeats, cache, hard=True, first_order="lbfgs"
         # PRONTO with the coarse-to-fine start (Options.coarse): the same full-grid problem
         _log(f"{case.name}: PRONTO with Options(coarse={kc}) (a first solve on N/{kc} = {prob.N // kc} steps)")
         prc, _ = run_pronto_cached(cache, prob, g, opts.replace(coarse=kc), repeats)
-        xg, ug = g
-        coarse_sol = pj.solve(prob.replace(N=prob.N // kc), (xg[::kc], ug.reshape(prob.N // kc, kc, -1).mean(1)),
-                              options=opts)
+        coarse_sol = pj.solve(prob.replace(N=prob.N // kc), coarsen_guess(*g, kc), options=opts)
         prc.solver = f"pronto-coarse{kc}"
         prc.extra.update(coarse=kc, coarse_iterations=int(coarse_sol.iterations), fine_iterations=prc.iterations)
         prc.iterations = int(coarse_sol.iterations) + prc.iterations  # coarse + full grid

@@ -339,6 +339,12 @@ def solve(problem: Problem, guess=None, *, options: Optional[Options] = None) ->
     return _pronto(problem, alpha, mu, data, cfg)
 
 
+def coarsen_guess(x, u, c: int):
+    """A guess ``x (N+1, n)``, ``u (N, m)`` on every ``c``-th grid point: ``x[::c]`` and
+    ``u`` averaged over each coarse step (``Options.coarse``; ``c`` divides ``N``)."""
+    return x[::c], jnp.mean(u.reshape(u.shape[0] // c, c, -1), axis=1)
+
+
 def _coarse_start(problem: Problem, alpha, mu, data, cfg: _Config, c: int):
     """``Options.coarse``: solve on every ``c``-th grid point, interpolate back.
 
@@ -347,10 +353,8 @@ def _coarse_start(problem: Problem, alpha, mu, data, cfg: _Config, c: int):
     first barrier stage set to the last one if the coarse solve converged.
     """
     N = problem.N
-    Nc = N // c
-    alpha_c = alpha[::c]
-    mu_c = jnp.mean(mu.reshape(Nc, c, -1), axis=1)
-    coarse = _pronto(problem.replace(N=Nc), alpha_c, mu_c, data, cfg)
+    alpha_c, mu_c = coarsen_guess(alpha, mu, c)
+    coarse = _pronto(problem.replace(N=N // c), alpha_c, mu_c, data, cfg)
     s = (jnp.arange(c) / c)[None, :, None]
     x_fine = (coarse.x[:-1, None, :] * (1.0 - s) + coarse.x[1:, None, :] * s).reshape(N, -1)
     alpha = jnp.concatenate([x_fine, coarse.x[-1:]], axis=0)

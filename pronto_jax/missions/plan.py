@@ -305,6 +305,14 @@ def search_T(mission: Mission, Ts, *, x0=None, goals=None, objective="time", sea
 SEARCH_STRATEGIES = ("auto", "batch", "bisect")
 
 
+def _no_valid_plan(lo, hi, why):
+    return f"no valid plan for T in [{lo:g}, {hi:g}] s; showing T = {hi:g} s ({why})"
+
+
+def _lower_bound_valid(lo):
+    return f" (the lower bound {lo:g} s is already valid: the minimum time may be lower)"
+
+
 def search_strategy(strategy: str = "auto") -> str:
     """The T-search strategy that ``strategy`` stands for on this machine.
 
@@ -360,7 +368,7 @@ def solve_time(mission: Mission, *, T_bounds=None, batch: int = 12, strategy: st
         pick = jax.tree.map(lambda a: a[i], (sols, resims, mts))
         res = _result(mission, "time", Ts1[i], *pick, timing=(clock["compile"], clock["solve"]),
                       searched_T=Ts1, searched_valid=valid1)
-        res.message = (f"no valid plan for T in [{lo:g}, {hi:g}] s; showing T = {hi:g} s ({res.message})")
+        res.message = _no_valid_plan(lo, hi, res.message)
         return res
     i = int(np.argmax(valid1))
     if i > 0:
@@ -380,7 +388,7 @@ def solve_time(mission: Mission, *, T_bounds=None, batch: int = 12, strategy: st
     res = _result(mission, "time", T_best, *pick, timing=(clock["compile"], clock["solve"]),
                   searched_T=np.concatenate(searched_T), searched_valid=np.concatenate(searched_valid))
     if i == 0:
-        res.message += f" (the lower bound {lo:g} s is already valid: the minimum time may be lower)"
+        res.message += _lower_bound_valid(lo)
     return res
 
 
@@ -422,10 +430,10 @@ def _bisect_time(mission: Mission, lo: float, hi: float, batch: int, x0, goals) 
             break
     if best is None:
         res = done(float(Ts1[-1]), out)
-        res.message = f"no valid plan for T in [{lo:g}, {hi:g}] s; showing T = {hi:g} s ({res.message})"
+        res.message = _no_valid_plan(lo, hi, res.message)
         return res
     if i == 0:
-        return done(lo, best, f" (the lower bound {lo:g} s is already valid: the minimum time may be lower)")
+        return done(lo, best, _lower_bound_valid(lo))
     # 2. bisection of the bracket (Ts1[i-1], Ts1[i]] down to the batch refinement's resolution
     bad, good = float(Ts1[i - 1]), float(Ts1[i])
     while good - bad > resolution * (1 + 1e-9):
