@@ -25,7 +25,7 @@ class LineSearchResult(NamedTuple):
     accepted: jax.Array
 
 
-def armijo(trial, cost0, slope, *, c, beta, max_backtracks, x_init, u_init):
+def armijo(trial, cost0, slope, *, c, beta, max_backtracks, x_init, u_init, accept_first=False):
     """Backtrack ``trial(γ) -> (x, u, cost, finite_ok)`` from γ = 1.
 
     ``x_init``/``u_init`` are returned (with ``accepted=False``) when no step is
@@ -39,7 +39,7 @@ def armijo(trial, cost0, slope, *, c, beta, max_backtracks, x_init, u_init):
     def body(state):
         j, gamma, x, u, J, _ = state
         xt, ut, Jt, ok = trial(gamma)
-        accept = ok & jnp.isfinite(Jt) & (Jt <= cost0 + c * gamma * slope)
+        accept = (ok & jnp.isfinite(Jt) & (Jt <= cost0 + c * gamma * slope)) | accept_first
         x = jnp.where(accept, xt, x)
         u = jnp.where(accept, ut, u)
         J = jnp.where(accept, Jt, J)

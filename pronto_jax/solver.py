@@ -27,8 +27,8 @@ from .descent import NEWTON, REGULARIZED, SHIFT_MAX, SHIFT_MIN, SHIFT_TRIES, des
 from .linesearch import armijo
 from .options import Options
 from .problem import Problem
-from .projection import project, rollout
-from .regulator import regulator, regulator_and_costate
+from .projection import project
+from .regulator import regulator_and_costate
 from .solution import (CONVERGED, DIVERGED, INFEASIBLE, LINE_SEARCH_FAILED, MAX_ITERATIONS,
                        History, Solution)
 
@@ -122,20 +122,23 @@ def _forward_fill(x, threshold):
     return out
 
 
-def newton_step_data(d: Discretization, x, u, eps, delta, Qr, Rr, Pr1, mu=1e-2):
-    """Everything one iteration needs at the trajectory ``(x, u)``.
-
-    Returns ``(K, direction, kind, mu_used)`` (see :func:`descent.descent_direction`).
-    """
-    n = x.shape[-1]
+def _first_order_data(d: Discretization, x, u, eps, delta, Qr, Rr, Pr1):
+    """Linearisation, gradients, regulator and costate at ``(x, u)`` (any curve)."""
     t, h = d.t, d.h
     A, B, stages = jax.vmap(d.linearize)(x[:-1], u, t[:-1])
     lx, lu = jax.vmap(jax.grad(d.running, argnums=(0, 1)), (0, 0, 0, None, None))(
         x[:-1], u, t[:-1], eps, delta)
     hlx, hlu = h * lx, h * lu
     mx = jax.grad(d.terminal)(x[-1])
-    hQr, hRr = h * Qr, h * Rr
-    K, q_next = regulator_and_costate(A, B, hlx, hlu, mx, hQr, hRr, Pr1)
+    K, q_next = regulator_and_costate(A, B, hlx, hlu, mx, h * Qr, h * Rr, Pr1)
+    return K, q_next, A, B, stages, hlx, hlu, mx
+
+
+def _direction(d: Discretization, x, u, eps, delta, Qr, Rr, Pr1, mu, first):
+    """Second-order weights and the descent direction, from :func:`_first_order_data`."""
+    n = x.shape[-1]
+    t, h = d.t, d.h
+    K, q_next, A, B, stages, hlx, hlu, mx = first
 
     def running_h(xu, tk):
         return h * d.running(xu[:n], xu[n:], tk, eps, delta)
@@ -144,55 +147,88 @@ def newton_step_data(d: Discretization, x, u, eps, delta, Qr, Rr, Pr1, mu=1e-2):
     Wl = jax.vmap(jax.hessian(running_h))(xu, t[:-1])
     W = Wl + jax.vmap(d.weighted_hessian)(stages, u, t[:-1], q_next)
     WN = jax.hessian(d.terminal)(x[-1])
-    direction, kind, mu_used = descent_direction(A, B, W, WN, hlx, hlu, mx, hQr, hRr, Pr1, Wl, mu)
-    return K, direction, kind, mu_used
+    return descent_direction(A, B, W, WN, hlx, hlu, mx, h * Qr, h * Rr, Pr1, Wl, mu)
+
+
+def newton_step_data(d: Discretization, x, u, eps, delta, Qr, Rr, Pr1, mu=1e-2):
+    """Everything one iteration needs at the trajectory ``(x, u)``.
+
+    Returns ``(K, direction, kind, mu_used)`` (see :func:`descent.descent_direction`).
+    """
+    first = _first_order_data(d, x, u, eps, delta, Qr, Rr, Pr1)
+    direction, kind, mu_used = _direction(d, x, u, eps, delta, Qr, Rr, Pr1, mu, first)
+    return first[0], direction, kind, mu_used
+
+
+#: Phases of the solve loop: project the guess, Newton iterations, the regulator at the end.
+_PROJECT, _ITERATE, _FINAL = 0, 1, 2
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
 def _pronto(problem: Problem, alpha, mu, data, cfg: _Config) -> Solution:
+    """The solve: one ``lax.while_loop`` whose body holds the only copy of each piece.
+
+    Its first pass (phase ``_PROJECT``) projects the guess curve ``(alpha, mu)``
+    with the regulator at the curve (an open-loop rollout of ``mu`` for an inputs
+    guess: gains 0); then the Newton iterations (``_ITERATE``); and, when the last
+    iteration moved the trajectory, one more pass (``_FINAL``) for the regulator
+    at the final trajectory.  Each of the linearisation, the regulator and the
+    projection is compiled once instead of three times, which shortens the XLA
+    compile by about a third (``pronto-bench``, BENCHMARKS.md); the run time is
+    that of the separate pieces.
+    """
     TRACE_COUNT["solve"] += 1
     d = discretization(problem, cfg.integrator, cfg.hockey)
     Qr, Rr, Pr1 = data["Q_r"], data["R_r"], data["P_r1"]
     eps_s, delta_s = data["eps"], data["delta"]
     thresh = data["divergence_threshold"]
-    x0, t, h = problem.x0, d.t, d.h
+    x0, t = problem.x0, d.t
     S = cfg.stages
-
-    # The initial trajectory: the projection of the guess curve.
-    if cfg.from_curve:
-        A, B = _linearize(d, alpha, mu)
-        K0 = regulator(A, B, h * Qr, h * Rr, Pr1)
-        x, u = project(d.step, x0, alpha, mu, K0, t)
-    else:
-        x, u = rollout(d.step, x0, mu, t), mu
+    N, n = alpha.shape[0] - 1, alpha.shape[1]
+    m = mu.shape[1]
     stage0 = data["first_stage"]
-    J = d.cost(x, u, eps_s[stage0], delta_s[stage0])
-    bad0 = _diverged(x, thresh) | ~jnp.isfinite(J)
 
     nan = jnp.full((cfg.max_iter,), jnp.nan)
     state = dict(
-        x=x, u=u, J=J, it=jnp.array(0), stage=stage0, mu=jnp.array(1e-2),
-        status=jnp.where(bad0, DIVERGED, MAX_ITERATIONS), done=bad0,
+        x=alpha, u=mu, J=jnp.array(jnp.inf), it=jnp.array(0), stage=stage0, mu=jnp.array(1e-2),
+        K=jnp.zeros((N, m, n)), phase=jnp.array(_PROJECT), never_finite=jnp.array(False),
+        status=jnp.array(MAX_ITERATIONS), done=jnp.array(False),
         h_cost=nan, h_dec=nan, h_step=nan, h_second=jnp.zeros((cfg.max_iter,), bool), h_eps=nan,
         h_dir=jnp.full((cfg.max_iter,), -1),
     )
 
     def body(s):
+        phase = s["phase"]
+        iterate, projecting = phase == _ITERATE, phase == _PROJECT
         eps, delta = eps_s[s["stage"]], delta_s[s["stage"]]
         x, u, J = s["x"], s["u"], s["J"]
-        K, dirn, kind, mu_used = newton_step_data(d, x, u, eps, delta, Qr, Rr, Pr1, s["mu"])
+        first = _first_order_data(d, x, u, eps, delta, Qr, Rr, Pr1)
+        K = first[0]
+        if not cfg.from_curve:  # an inputs guess: its open-loop rollout
+            K = jnp.where(projecting, 0.0, K)
+
+        def newton():
+            return _direction(d, x, u, eps, delta, Qr, Rr, Pr1, s["mu"], first)
+
+        def none():
+            from .descent import Direction
+            zero = Direction(jnp.zeros_like(x), jnp.zeros_like(u), jnp.array(0.0), jnp.array(True))
+            return zero, jnp.array(NEWTON), s["mu"]
+
+        dirn, kind, mu_used = jax.lax.cond(iterate, newton, none)
         # Levenberg-Marquardt shift for the next iteration: shrink after a success (Newton, or a
         # shifted Newton: a tenth of the shift that worked); after every shift failed
         # (Gauss-Newton or first order), start the next iteration from the largest one tried
         mu_next = jnp.where(kind == NEWTON, jnp.maximum(s["mu"] / 10.0, SHIFT_MIN),
                             jnp.where(kind == REGULARIZED, mu_used / 10.0,
                                       jnp.minimum(s["mu"] * 10.0 ** (SHIFT_TRIES - 1), SHIFT_MAX)))
+        mu_next = jnp.where(iterate, mu_next, s["mu"])
         decrement = -0.5 * dirn.slope
         finite = jnp.isfinite(dirn.slope) & jnp.all(jnp.isfinite(dirn.z)) & jnp.all(jnp.isfinite(dirn.v))
         is_last = s["stage"] == S - 1
         tol = jnp.where(is_last, data["tol"], data["stage_tol"]) * jnp.maximum(1.0, jnp.abs(J))
-        small = finite & (decrement < tol)
-        need_step = finite & ~small
+        small = iterate & finite & (decrement < tol)
+        need_step = (iterate & finite & ~small) | projecting
 
         def do_step():
             def trial(gamma):
@@ -200,8 +236,9 @@ def _pronto(problem: Problem, alpha, mu, data, cfg: _Config) -> Solution:
                 Jt = d.cost(xt, ut, eps, delta)
                 return xt, ut, Jt, ~_diverged(xt, thresh) & jnp.all(jnp.isfinite(ut))
 
+            # projecting the guess: its first trial (γ = 1, no direction) is the projection
             return armijo(trial, J, dirn.slope, c=data["armijo_c"], beta=data["armijo_beta"],
-                          max_backtracks=cfg.max_backtracks, x_init=x, u_init=u)
+                          max_backtracks=cfg.max_backtracks, x_init=x, u_init=u, accept_first=projecting)
 
         def no_step():
             from .linesearch import LineSearchResult
@@ -212,39 +249,48 @@ def _pronto(problem: Problem, alpha, mu, data, cfg: _Config) -> Solution:
         next_stage = jnp.where(advance, s["stage"] + 1, s["stage"])
         J_next = jnp.where(advance, d.cost(x, u, eps_s[next_stage], delta_s[next_stage]), ls.cost)
 
-        status = s["status"]
-        done = s["done"]
-        status = jnp.where(~finite, DIVERGED, status)
-        status = jnp.where(small & is_last, CONVERGED, status)
-        status = jnp.where(need_step & ~ls.accepted, LINE_SEARCH_FAILED, status)
-        done = (~finite) | (small & is_last) | (need_step & ~ls.accepted)
-        it = s["it"] + 1
-        done = done | (it >= cfg.max_iter)
+        # the projected guess: diverged when non-finite or beyond the threshold (its last
+        # good rows are kept, and the regulator is taken there)
+        bad0 = projecting & (_diverged(ls.x, thresh) | ~jnp.isfinite(ls.cost))
+        x_next = jnp.where(bad0, _forward_fill(ls.x, thresh), ls.x)
 
-        i = s["it"]
+        status = s["status"]
+        status = jnp.where(iterate & ~finite, DIVERGED, status)
+        status = jnp.where(small & is_last, CONVERGED, status)
+        status = jnp.where(iterate & need_step & ~ls.accepted, LINE_SEARCH_FAILED, status)
+        status = jnp.where(bad0, DIVERGED, status)
+        it = jnp.where(iterate, s["it"] + 1, s["it"])
+        stop = (iterate & ((~finite) | (small & is_last) | (need_step & ~ls.accepted) | (it >= cfg.max_iter))) | bad0
+        # when the trajectory moved since K was taken, one more pass takes it at the end
+        moved = (iterate & ls.accepted) | bad0
+        done = (phase == _FINAL) | (stop & ~moved)
+        phase_next = jnp.where(stop, _FINAL, jnp.where(projecting, _ITERATE, phase))
+
+        i = jnp.where(iterate, s["it"], cfg.max_iter)  # out of range: the write is dropped
+
+        def record(h, v):
+            return h.at[i].set(v, mode="drop")
+
         return dict(
-            x=ls.x, u=ls.u, J=J_next, it=it, stage=next_stage, status=status, done=done, mu=mu_next,
-            h_cost=s["h_cost"].at[i].set(J), h_dec=s["h_dec"].at[i].set(decrement),
-            h_step=s["h_step"].at[i].set(ls.step), h_second=s["h_second"].at[i].set(kind == NEWTON),
-            h_dir=s["h_dir"].at[i].set(kind),
-            h_eps=s["h_eps"].at[i].set(eps),
+            x=x_next, u=ls.u, J=J_next, it=it, stage=next_stage, status=status, done=done, mu=mu_next,
+            K=K, phase=phase_next, never_finite=s["never_finite"] | bad0,
+            h_cost=record(s["h_cost"], J), h_dec=record(s["h_dec"], decrement),
+            h_step=record(s["h_step"], ls.step), h_second=record(s["h_second"], kind == NEWTON),
+            h_dir=record(s["h_dir"], kind), h_eps=record(s["h_eps"], eps),
         )
 
     s = jax.lax.while_loop(lambda s: ~s["done"], body, state)
 
     x, u = s["x"], s["u"]
     status = s["status"]
-    never_finite = bad0
-    x = jnp.where(never_finite, _forward_fill(x, thresh), x)
+    never_finite = s["never_finite"]
     u = jnp.where(jnp.isfinite(u), u, 0.0)
     eps_f, delta_f = eps_s[s["stage"]], delta_s[s["stage"]]
-    A, B = _linearize(d, x, u)
-    K = regulator(A, B, h * Qr, h * Rr, Pr1)
-    K = jnp.where(jnp.isfinite(K), K, 0.0)
+    K = jnp.where(jnp.isfinite(s["K"]), s["K"], 0.0)
     if d.raw_constraints is not None:
         cmin = jnp.min(jax.vmap(d.raw_constraints)(x[:-1], u, t[:-1]))
         status = jnp.where((status == CONVERGED) & (cmin < 0), INFEASIBLE, status)
-    raw = h * jnp.sum(jax.vmap(problem.running_cost, (0, 0, 0, None))(x[:-1], u, t[:-1], problem.params)) \
+    raw = d.h * jnp.sum(jax.vmap(problem.running_cost, (0, 0, 0, None))(x[:-1], u, t[:-1], problem.params)) \
         + d.terminal(x[-1])
     cost = jnp.where(never_finite, jnp.inf, s["J"])
     raw = jnp.where(never_finite, jnp.inf, raw)

@@ -99,7 +99,8 @@ def test_line_search_slope_is_directional_derivative_of_projected_cost():
     opts = pj.Options()
     d = core.discretization(prob, "rk4", (False,))
     u = jnp.full((100, 1), 0.3) + 0.2 * jnp.sin(jnp.linspace(0, 6, 100))[:, None]
-    x = core.rollout(d.step, prob.x0, u, d.t) if hasattr(core, "rollout") else None
+    from pronto_jax.projection import rollout
+    x = rollout(d.step, prob.x0, u, d.t)
     eps, delta = 0.1, 0.05
     I2, I1 = jnp.eye(2), jnp.eye(1)
     K, dirn, kind, _ = core.newton_step_data(d, x, u, eps, delta, I2, I1, I2)
@@ -129,6 +130,25 @@ def test_line_search_slope_is_directional_derivative_of_projected_cost():
     fd1 = (phi1(g) - phi1(-g)) / (2 * g)
     assert float(fo.slope) < 0
     assert abs(float(fd1) - float(fo.slope)) <= 1e-6 * abs(float(fo.slope))
+
+
+@pytest.mark.parametrize("max_iter", [3, 100])
+def test_gains_are_the_regulator_at_the_returned_trajectory(max_iter):
+    """``Solution.K`` is the regulator of the returned plan, also when the iteration
+    limit stops the solve right after a step (the loop then takes one more pass)."""
+    from pronto_jax.regulator import regulator
+    prob = pendulum(N=100, constrained=True)
+    opts = pj.Options(max_iter=max_iter)
+    sol = pj.solve(prob, jnp.full((100, 1), 0.3), options=opts)
+    assert (pj.status_name(sol.status) == "max_iterations") == (max_iter == 3)
+    d = core.discretization(prob, "rk4", (False,))
+    A, B = core._linearize(d, sol.x, sol.u)
+    I2, I1 = jnp.eye(2), jnp.eye(1)
+    K = regulator(A, B, d.h * I2, d.h * I1, I2)
+    np.testing.assert_allclose(np.asarray(sol.K), np.asarray(K), rtol=1e-10, atol=1e-12)
+    # and the plan is the closed-loop rollout of itself (a trajectory of the dynamics)
+    x, u = core.project(d.step, prob.x0, sol.x, sol.u, sol.K, d.t)
+    np.testing.assert_allclose(np.asarray(x), np.asarray(sol.x), atol=1e-12)
 
 
 # -- batching ----------------------------------------------------------------------------
