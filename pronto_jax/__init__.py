@@ -10,22 +10,34 @@ to ``XLA_FLAGS`` (see :func:`_fast_compile`).
 import os as _os
 
 
+#: XLA flags for a shorter CPU compile, each with the same warm solve time (pronto-bench).
+FAST_COMPILE_FLAGS = (
+    # LLVM's expensive optimisation passes: the compile of Example 1 about halved
+    "--xla_llvm_disable_expensive_passes=true",
+    # XLA's classic loop emitters instead of the newer fusion emitters: about 20 % less
+    "--xla_cpu_use_fusion_emitters=false",
+)
+
+
 def _fast_compile():
-    """Skip LLVM's expensive optimisation passes in XLA's CPU compiler.
+    """Set :data:`FAST_COMPILE_FLAGS` in ``XLA_FLAGS`` for XLA's CPU compiler.
 
     A solve is one large program of many small loops; on the CPU, XLA spends most
-    of its compile time in LLVM.  Without the expensive passes the compile of
-    Example 1 takes about half as long (14 s -> 7.5 s on the 2-core benchmark
-    machine) and the warm solve is as fast (``pronto-bench`` measures both).
-    Takes effect only when the package is imported before JAX's first
-    computation (XLA reads its flags once); ``PRONTO_JAX_FAST_COMPILE=0`` or a
-    user's own ``--xla_llvm_disable_expensive_passes`` in ``XLA_FLAGS`` wins.
+    of its compile time in LLVM.  With these flags the compile of Example 1's solve
+    takes about 40 % of the default's (14 s -> 7.5 s from the first, then about
+    20 % less from the second, on the 2-core benchmark machine) and the warm solve
+    is as fast (``pronto-bench`` measures both).  Takes effect only when the
+    package is imported before JAX's first computation (XLA reads its flags once);
+    ``PRONTO_JAX_FAST_COMPILE=0`` turns them off, and a flag the user set in
+    ``XLA_FLAGS`` (either value) wins over ours.
     """
     if _os.environ.get("PRONTO_JAX_FAST_COMPILE", "1").lower() in ("0", "off", "false", "no"):
         return
     flags = _os.environ.get("XLA_FLAGS", "")
-    if "xla_llvm_disable_expensive_passes" not in flags:
-        _os.environ["XLA_FLAGS"] = (flags + " --xla_llvm_disable_expensive_passes=true").strip()
+    for flag in FAST_COMPILE_FLAGS:
+        if flag.split("=")[0] not in flags:
+            flags = (flags + " " + flag).strip()
+    _os.environ["XLA_FLAGS"] = flags
 
 
 _fast_compile()

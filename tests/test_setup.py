@@ -22,13 +22,18 @@ def test_import_enables_float64_and_fast_compile():
     got = _probe()
     assert got["x64"]
     assert "--xla_llvm_disable_expensive_passes=true" in got["flags"]
+    assert "--xla_cpu_use_fusion_emitters=false" in got["flags"]
 
 
 @pytest.mark.parametrize("env, expect", [
     (dict(PRONTO_JAX_FAST_COMPILE="0"), ""),
-    (dict(XLA_FLAGS="--xla_llvm_disable_expensive_passes=false"), "--xla_llvm_disable_expensive_passes=false"),
+    (dict(XLA_FLAGS="--xla_llvm_disable_expensive_passes=false"),
+     "--xla_llvm_disable_expensive_passes=false --xla_cpu_use_fusion_emitters=false"),
+    (dict(XLA_FLAGS="--xla_cpu_use_fusion_emitters=true"),
+     "--xla_cpu_use_fusion_emitters=true --xla_llvm_disable_expensive_passes=true"),
     (dict(XLA_FLAGS="--xla_cpu_multi_thread_eigen=false"),
-     "--xla_cpu_multi_thread_eigen=false --xla_llvm_disable_expensive_passes=true"),
+     "--xla_cpu_multi_thread_eigen=false --xla_llvm_disable_expensive_passes=true "
+     "--xla_cpu_use_fusion_emitters=false"),
 ])
 def test_fast_compile_respects_the_user(env, expect):
     assert _probe(**env)["flags"] == expect
