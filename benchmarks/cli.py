@@ -488,6 +488,8 @@ def scaling_batch(Bs, *, N, repeats, cache) -> dict:
     import jax.numpy as jnp
     import numpy as np
 
+    import pronto_jax as pj
+
     from pronto_jax.missions import build
 
     from . import cases
@@ -505,11 +507,28 @@ def scaling_batch(Bs, *, N, repeats, cache) -> dict:
         times, cpu, sols = time_calls(lambda: compiled(prob, Ts, gx, gu), repeats)
         st = _stats(times, cpu)
         its = np.asarray(sols.iterations)
-        rows.append(dict(B=B, setup_s=_f(setup), warm_median_s=_f(st["median"]), warm_min_s=_f(st["min"]),
-                         warm_max_s=_f(st["max"]), warm_cpu_median_s=_f(st["cpu_median"]),
-                         per_solve_s=_f(st["median"] / B), ratio_to_one=_f(st["median"] / t_one),
-                         cpu_ratio_to_one=_f(st["cpu_median"] / one.warm["cpu_median"]), iterations_max=int(its.max()),
-                         iterations_mean=float(its.mean()), converged=int(np.sum(np.asarray(sols.converged)))))
+        row = dict(B=B, setup_s=_f(setup), warm_median_s=_f(st["median"]), warm_min_s=_f(st["min"]),
+                   warm_max_s=_f(st["max"]), warm_cpu_median_s=_f(st["cpu_median"]),
+                   per_solve_s=_f(st["median"] / B), ratio_to_one=_f(st["median"] / t_one),
+                   cpu_ratio_to_one=_f(st["cpu_median"] / one.warm["cpu_median"]), iterations_max=int(its.max()),
+                   iterations_mean=float(its.mean()), converged=int(np.sum(np.asarray(sols.converged))))
+        c = pj.batch.chunk_size("auto", jax.devices())
+        if c is not None and B > c:
+            # what pj.solve_batch does by default on a CPU: vmap-ped chunks of c, one after another
+            stacked = pj.stack_problems([prob.replace(T=float(T)) for T in np.asarray(Ts)])
+            _log(f"scaling batch B={B}: pj.solve_batch (chunks of {c}): compile + {repeats} warm")
+            t0 = time.perf_counter()
+            chunked = pj.solve_batch(stacked, (gx, gu), options=opts)
+            jax.block_until_ready(chunked)
+            first = time.perf_counter() - t0
+            times_c, cpu_c, chunked = time_calls(lambda: pj.solve_batch(stacked, (gx, gu), options=opts), repeats)
+            stc = _stats(times_c, cpu_c)
+            same = float(np.max(np.abs(np.asarray(chunked.cost) - np.asarray(sols.cost)) / np.abs(np.asarray(sols.cost))))
+            row.update(chunk=c, chunked_first_call_s=_f(first), chunked_warm_median_s=_f(stc["median"]),
+                       chunked_ratio_to_one=_f(stc["median"] / t_one),
+                       chunked_cpu_ratio_to_one=_f(stc["cpu_median"] / one.warm["cpu_median"]),
+                       chunked_rel_cost_diff=_f(same))
+        rows.append(row)
     return dict(N=N, T_range=[float(cases.sweep_Ts(2)[0]), float(cases.sweep_Ts(2)[-1])],
                 one_solve_warm_s=_f(t_one), one_solve_cpu_s=_f(one.warm["cpu_median"]),
                 one_solve_iterations=one.iterations, rows=rows)
@@ -564,7 +583,9 @@ def targets(res) -> list:
             f"B=32: {row32['warm_median_s']:.3g} s vs one solve {b['one_solve_warm_s']:.3g} s (N={b['N']}); "
             f"CPU-time ratio {row32['cpu_ratio_to_one']:.3g}; "
             f"while loop runs {row32['iterations_max']} iterations (max over the batch) vs "
-            f"{b['one_solve_iterations']} for one solve")
+            f"{b['one_solve_iterations']} for one solve"
+            + (f"; pj.solve_batch's default on a CPU (chunks of {row32['chunk']}, one call): "
+               f"{_g(row32.get('chunked_ratio_to_one'))}x" if row32.get("chunk") else ""))
     else:
         add("sweep32", "a 32-value vmapped T sweep takes at most 4x one solve", None, None, "not measured")
     rows = res["scaling"].get("N") or []
@@ -704,15 +725,23 @@ def markdown(res) -> str:
                        rows), ""]
     if sc.get("batch"):
         b = sc["batch"]
+        chunk = next((r["chunk"] for r in b["rows"] if r.get("chunk")), "c")
         rows = [[r["B"], _g(r["setup_s"]), f"{_g(r['warm_median_s'])} ({_g(r['warm_min_s'])}–{_g(r['warm_max_s'])})",
                  _g(r["warm_cpu_median_s"]), _g(r["per_solve_s"]),
                  f"{_g(r['ratio_to_one'])} / {_g(r['cpu_ratio_to_one'])}",
-                 f"{r['iterations_max']} / {r['iterations_mean']:.1f}", f"{r['converged']}/{r['B']}"] for r in b["rows"]]
+                 f"{r['iterations_max']} / {r['iterations_mean']:.1f}", f"{r['converged']}/{r['B']}",
+                 (f"{_g(r['chunked_warm_median_s'])} ({_g(r['chunked_ratio_to_one'])} / "
+                  f"{_g(r['chunked_cpu_ratio_to_one'])}), cost diff {_g(r['chunked_rel_cost_diff'], '.1e')}"
+                  if r.get("chunk") else "")] for r in b["rows"]]
         out += [f"## Batched T sweep (jax.vmap of pj.solve over T in [{b['T_range'][0]:g}, {b['T_range'][1]:g}] s, "
                 f"Example 1 energy, N = {b['N']}); one solve: {_g(b['one_solve_warm_s'])} s wall, "
                 f"{_g(b['one_solve_cpu_s'])} s CPU, {b['one_solve_iterations']} iterations", "",
                 _table(["B", "compile s", "warm s (batch)", "CPU s (batch)", "wall s per solve",
-                        "ratio to one solve (wall / CPU)", "iter max / mean", "converged"], rows), ""]
+                        "ratio to one solve (wall / CPU)", "iter max / mean", "converged",
+                        f"pj.solve_batch, chunks of {chunk}: warm s (ratio wall / CPU)"], rows),
+                "", "The last column is one `pj.solve_batch` call, whose default on a CPU solves the batch as "
+                    f"`vmap`-ped chunks of {chunk} one after another (`jax.lax.map`); cost diff: the largest relative "
+                    "difference of its costs from the plain `vmap`'s.", ""]
     if res.get("startup"):
         rows = []
         for label, e in res["startup"].items():

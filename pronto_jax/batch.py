@@ -37,7 +37,8 @@ from .problem import Problem
 from .solution import Solution
 from .solver import solve
 
-__all__ = ["stack_problems", "stack_guesses", "solve_batch", "batch_size", "pad_batch", "AXIS"]
+__all__ = ["stack_problems", "stack_guesses", "solve_batch", "batch_size", "pad_batch", "chunk_size", "AXIS",
+           "CPU_CHUNK"]
 
 #: The name of the batch axis of the device mesh.
 AXIS = "batch"
@@ -138,12 +139,16 @@ def _solve_one(problem, guess, options, differentiable):
     return solve(problem, guess, options=options)
 
 
-@functools.partial(jax.jit, static_argnames=("options", "mesh", "differentiable"))
-def _sharded(problems, guesses, *, options, mesh, differentiable):
+@functools.partial(jax.jit, static_argnames=("options", "mesh", "differentiable", "chunk"))
+def _sharded(problems, guesses, *, options, mesh, differentiable, chunk=None):
     spec = PartitionSpec(AXIS)
 
-    def local(p, g):  # one device's slice of the batch
-        return jax.vmap(lambda pi, gi: _solve_one(pi, gi, options, differentiable))(p, g)
+    def local(p, g):  # one device's slice of the batch: vmap, or vmap-ped chunks one after another
+        size = batch_size(p)
+        if chunk is None or chunk >= size:
+            return jax.vmap(lambda pi, gi: _solve_one(pi, gi, options, differentiable))(p, g)
+        return jax.lax.map(lambda pg: _solve_one(pg[0], pg[1], options, differentiable), (p, g),
+                           batch_size=chunk)
 
     return jax.shard_map(local, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False)(
         problems, guesses)
@@ -172,8 +177,23 @@ def _gather(tree):
     return multihost_utils.process_allgather(tree, tiled=True)
 
 
+#: ``solve_batch(chunk="auto")``: members solved together on a CPU device (``None``: all).
+CPU_CHUNK = 8
+
+
+def chunk_size(chunk, devices) -> Optional[int]:
+    """The chunk that ``solve_batch(chunk=...)`` uses on ``devices`` (``None``: no chunking)."""
+    if chunk == "auto":
+        return CPU_CHUNK if all(d.platform == "cpu" for d in devices) else None
+    if chunk is None:
+        return None
+    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
+        raise ValueError(f"chunk: expected 'auto', None or a positive integer, got {chunk!r}")
+    return int(chunk)
+
+
 def solve_batch(problems, guesses=None, *, options: Optional[Options] = None, devices=None,
-                differentiable: bool = False) -> Solution:
+                differentiable: bool = False, chunk="auto") -> Solution:
     """Solve a batch of problems that share one structure; the batch split over ``devices``.
 
     Args:
@@ -187,6 +207,15 @@ def solve_batch(problems, guesses=None, *, options: Optional[Options] = None, de
             of every process).  The batch is padded to a multiple of their number.
         differentiable: solve with :func:`pronto_jax.sensitivity.solve_differentiable`
             (implicit gradients through the batch).
+        chunk: how many members each device solves together (one ``vmap``); the
+            chunks of a device run one after another (``jax.lax.map``) in the same
+            compiled call.  ``"auto"`` (default): :data:`CPU_CHUNK` (8) on CPU devices,
+            the whole slice on accelerators; ``None``: the whole slice; or an integer.
+            On a CPU a ``vmap``-ped batch does every member's arithmetic and runs as
+            long as its slowest member, and past about 16 members its arrays leave the
+            caches: on the 2-core benchmark machine a member of a batch of 8 costs
+            0.11 s, of a batch of 32 0.19 s, of 128 0.24 s (``pronto-bench``,
+            BENCHMARKS.md).  Each device's slice is padded to a multiple of the chunk.
 
     Returns a :class:`Solution` with a leading batch axis of size B (padding trimmed);
     ``sols[i]`` is the solution of problem ``i``.  With several processes every
@@ -211,12 +240,19 @@ def solve_batch(problems, guesses=None, *, options: Optional[Options] = None, de
     if not devices:
         raise ValueError("devices: expected at least one device")
     D = len(devices)
-    size = D * math.ceil(B / D)
+    per_device = math.ceil(B / D)
+    c = chunk_size(chunk, devices)
+    if c is not None and c >= per_device:
+        c = None
+    if c is not None:
+        per_device = c * math.ceil(per_device / c)  # whole chunks: one compiled vmap of c members
+    size = D * per_device
     mesh = Mesh(np.array(devices), (AXIS,))
     sharding = NamedSharding(mesh, PartitionSpec(AXIS))
     problems_p, guesses_p = pad_batch((problems, guesses), size)
     problems_p, guesses_p = _place((problems_p, guesses_p), sharding)
-    out = _sharded(problems_p, guesses_p, options=options, mesh=mesh, differentiable=bool(differentiable))
+    out = _sharded(problems_p, guesses_p, options=options, mesh=mesh, differentiable=bool(differentiable),
+                   chunk=c)
     if not _is_traced(out):
         out = _gather(out)
     return jax.tree.map(lambda a: a[:B], out)

@@ -5,6 +5,7 @@ import subprocess
 import sys
 import textwrap
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -144,3 +145,46 @@ def test_two_processes_through_jax_distributed():
         assert r["processes"] == 2 and r["devices"] == 4 and r["local"] == 2
         assert r["shape"] == [6, 61, 2] and r["status"] == ["converged"] * 6
         assert r["dx"] <= 1e-10
+
+
+@pytest.fixture(scope="module")
+def five_pendulums():
+    return [pendulum(T=4.0 + 0.3 * i, N=40, constrained=True).replace(x0=[0.04 * i, 0.0]) for i in range(5)]
+
+
+def test_chunked_batch_equals_one_vmap_and_separate_solves(five_pendulums):
+    """chunk=2 on one device: 5 problems padded to 6, three vmap-ped chunks run one after
+    another; the same plans as one vmap of all 5 and as 5 separate solves."""
+    opts = pj.Options(tol=1e-12)
+    chunked = pj.solve_batch(five_pendulums, options=opts, devices=jax.devices()[:1], chunk=2)
+    whole = pj.solve_batch(five_pendulums, options=opts, devices=jax.devices()[:1], chunk=None)
+    assert chunked.x.shape[0] == 5 and whole.x.shape[0] == 5  # padding trimmed
+    np.testing.assert_allclose(np.asarray(chunked.x), np.asarray(whole.x), rtol=0, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(chunked.cost), np.asarray(whole.cost), rtol=1e-11)
+    for i, p in enumerate(five_pendulums):
+        one = pj.solve(p, options=opts)
+        assert pj.status_name(chunked.status[i]) == "converged"
+        assert abs(float(chunked.cost[i]) - float(one.cost)) <= 1e-10 * abs(float(one.cost))
+    # gradients through the chunked batch (implicit differentiation) equal the unchunked ones
+    from pronto_jax.sensitivity import replace_data
+    stacked = stack_problems(five_pendulums)
+
+    def total(damping, chunk):
+        p = dict(stacked.params, damping=damping)
+        sols = pj.solve_batch(replace_data(stacked, params=p), options=opts, devices=jax.devices()[:1],
+                              differentiable=True, chunk=chunk)
+        return jnp.sum(sols.cost)
+
+    g2 = jax.grad(total)(stacked.params["damping"], 2)
+    g_all = jax.grad(total)(stacked.params["damping"], None)
+    np.testing.assert_allclose(np.asarray(g2), np.asarray(g_all), rtol=1e-10, atol=1e-12)
+
+
+def test_chunk_auto_is_eight_on_a_cpu_and_bad_chunks_are_rejected():
+    from pronto_jax.batch import CPU_CHUNK, chunk_size
+    cpu = jax.devices("cpu")
+    assert chunk_size("auto", cpu) == CPU_CHUNK == 8
+    assert chunk_size(None, cpu) is None and chunk_size(3, cpu) == 3
+    for bad in (0, -1, 2.5, True, "all"):
+        with pytest.raises(ValueError, match="chunk"):
+            pj.solve_batch([pendulum(N=20)], chunk=bad)
