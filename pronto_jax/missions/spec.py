@@ -134,12 +134,7 @@ class Tuning:
     2(1 − cos(ψ(T) − ψ_goal)); energy_weight: on the electrical power in kW (the
     running cost is then in kJ); time_energy_weight: the same weight during a
     minimum-time search (small: it only regularises); regulator weights of the
-    projection: Q_r per state (x, y, ψ, u_r, v_r, r), R_r per input (rps⁻²: a
-    stiff regulator, so that the projection tracks the Newton curve closely; with
-    R_r = 1e-3 instead of 1e-2 the solves took 27 instead of 29 iterations on
-    Example 1, 28 instead of 33 on Example 2, 12 on Example 4's first leg either
-    way, 20 instead of 19 on Example 3, and 42 instead of 57 and 47 instead of 63
-    on the 4- and 8-vehicle rows of ``pronto-bench``, to the same optima);
+    projection: Q_r per state (x, y, ψ, u_r, v_r, r), R_r per input;
     plan_margin: metres added to every obstacle circle and to the vehicle
     distance in the *optimisation* (the checks use the true distances), so that
     a plan hugging an active constraint on the grid also clears it between grid
@@ -156,7 +151,7 @@ class Tuning:
     energy_weight: float = 1.0
     time_energy_weight: float = 0.02
     Q_r: tuple = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
-    R_r: float = 1e-3
+    R_r: float = 1e-2
     eps_start: float = 1.0
     eps_end: float = 1e-3
     delta_start: float = 0.5
