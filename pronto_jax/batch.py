@@ -144,8 +144,7 @@ def _sharded(problems, guesses, *, options, mesh, differentiable, chunk=None):
     spec = PartitionSpec(AXIS)
 
     def local(p, g):  # one device's slice of the batch: vmap, or vmap-ped chunks one after another
-        size = batch_size(p)
-        if chunk is None or chunk >= size:
+        if chunk is None:
             return jax.vmap(lambda pi, gi: _solve_one(pi, gi, options, differentiable))(p, g)
         return jax.lax.map(lambda pg: _solve_one(pg[0], pg[1], options, differentiable), (p, g),
                            batch_size=chunk)
@@ -213,9 +212,9 @@ def solve_batch(problems, guesses=None, *, options: Optional[Options] = None, de
             the whole slice on accelerators; ``None``: the whole slice; or an integer.
             On a CPU a ``vmap``-ped batch does every member's arithmetic and runs as
             long as its slowest member, and past about 16 members its arrays leave the
-            caches: on the 2-core benchmark machine a member of a batch of 8 costs
-            0.11 s, of a batch of 32 0.19 s, of 128 0.24 s (``pronto-bench``,
-            BENCHMARKS.md).  Each device's slice is padded to a multiple of the chunk.
+            caches: on the 2-core benchmark machine a member of a batch of 8 cost
+            0.17 s, of a batch of 32 0.24 s, of 128 0.33 s, and 32 members in
+            chunks of 8 took 5.0 s instead of 7.8 s (``pronto-bench``, BENCHMARKS.md).  Each device's slice is padded to a multiple of the chunk.
 
     Returns a :class:`Solution` with a leading batch axis of size B (padding trimmed);
     ``sols[i]`` is the solution of problem ``i``.  With several processes every
@@ -242,7 +241,7 @@ def solve_batch(problems, guesses=None, *, options: Optional[Options] = None, de
     D = len(devices)
     per_device = math.ceil(B / D)
     c = chunk_size(chunk, devices)
-    if c is not None and c >= per_device:
+    if c is not None and c >= per_device:  # one chunk: a plain vmap
         c = None
     if c is not None:
         per_device = c * math.ceil(per_device / c)  # whole chunks: one compiled vmap of c members

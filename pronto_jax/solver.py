@@ -23,7 +23,7 @@ import numpy as np
 
 from . import discretize
 from .barrier import barrier, hockey_stick
-from .descent import NEWTON, REGULARIZED, SHIFT_MAX, SHIFT_MIN, SHIFT_TRIES, descent_direction
+from .descent import NEWTON, REGULARIZED, SHIFT_MAX, SHIFT_MIN, SHIFT_TRIES, Direction, descent_direction
 from .linesearch import armijo
 from .options import Options
 from .problem import Problem
@@ -191,7 +191,7 @@ def _pronto(problem: Problem, alpha, mu, data, cfg: _Config) -> Solution:
     nan = jnp.full((cfg.max_iter,), jnp.nan)
     state = dict(
         x=alpha, u=mu, J=jnp.array(jnp.inf), it=jnp.array(0), stage=stage0, mu=jnp.array(1e-2),
-        K=jnp.zeros((N, m, n)), phase=jnp.array(_PROJECT), never_finite=jnp.array(False),
+        K=jnp.zeros((N, m, n)), phase=jnp.array(_PROJECT),
         status=jnp.array(MAX_ITERATIONS), done=jnp.array(False),
         h_cost=nan, h_dec=nan, h_step=nan, h_second=jnp.zeros((cfg.max_iter,), bool), h_eps=nan,
         h_dir=jnp.full((cfg.max_iter,), -1),
@@ -211,7 +211,6 @@ def _pronto(problem: Problem, alpha, mu, data, cfg: _Config) -> Solution:
             return _direction(d, x, u, eps, delta, Qr, Rr, Pr1, s["mu"], first)
 
         def none():
-            from .descent import Direction
             zero = Direction(jnp.zeros_like(x), jnp.zeros_like(u), jnp.array(0.0), jnp.array(True))
             return zero, jnp.array(NEWTON), s["mu"]
 
@@ -273,7 +272,7 @@ def _pronto(problem: Problem, alpha, mu, data, cfg: _Config) -> Solution:
 
         return dict(
             x=x_next, u=ls.u, J=J_next, it=it, stage=next_stage, status=status, done=done, mu=mu_next,
-            K=K, phase=phase_next, never_finite=s["never_finite"] | bad0,
+            K=K, phase=phase_next,
             h_cost=record(s["h_cost"], J), h_dec=record(s["h_dec"], decrement),
             h_step=record(s["h_step"], ls.step), h_second=record(s["h_second"], kind == NEWTON),
             h_dir=record(s["h_dir"], kind), h_eps=record(s["h_eps"], eps),
@@ -283,7 +282,7 @@ def _pronto(problem: Problem, alpha, mu, data, cfg: _Config) -> Solution:
 
     x, u = s["x"], s["u"]
     status = s["status"]
-    never_finite = s["never_finite"]
+    never_finite = (s["it"] == 0) & (status == DIVERGED)  # the projected guess itself diverged
     u = jnp.where(jnp.isfinite(u), u, 0.0)
     eps_f, delta_f = eps_s[s["stage"]], delta_s[s["stage"]]
     K = jnp.where(jnp.isfinite(s["K"]), s["K"], 0.0)
