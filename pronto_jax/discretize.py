@@ -415,12 +415,31 @@ def stable_step(eigenvalues, integrator="rk4") -> float:
     lam = lam[(lam.real < 0) & np.isfinite(lam)]
     if lam.size == 0:
         return float("inf")
+    # Modes along a path repeat to many digits: one ray per distinct mode (to 1e-9 relative).
+    scale = float(np.max(np.abs(lam)))
+    lam = np.unique(np.round(lam / scale, 9)) * scale
+    lam = lam[lam.real < 0]
+    if lam.size == 0:
+        return float("inf")
     coef = stability_polynomial(tableau(integrator))[::-1]
     r = np.abs(lam)
-    s = np.linspace(0.0, 8.0, 8001)[1:]  # h |λ| along each ray z = h λ
-    z = s[None, :] * (lam / r)[:, None]
-    unstable = np.abs(np.polyval(coef, z)) > 1.0 + 1e-12
-    first = np.where(unstable.any(axis=1), np.argmax(unstable, axis=1), s.size)
-    s_max = np.where(first > 0, s[np.maximum(first - 1, 0)], 0.0)
-    s_max = np.where(first == s.size, np.inf, s_max)
+    d = lam / r
+
+    def unstable(s):  # |R(s d)| > 1 for s (.., k) along each ray d
+        return np.abs(np.polyval(coef, s * d[:, None])) > 1.0 + 1e-12
+
+    # The first exit from the stability region along each ray: a scan at 1e-2 of h |λ|
+    # (the regions of the methods here have no excursion that narrow), then bisection
+    # to 1e-9 between the last stable and the first unstable point of the scan.
+    s = np.linspace(0.0, 8.0, 801)[1:]
+    bad = unstable(s[None, :])
+    never = ~bad.any(axis=1)
+    first = np.argmax(bad, axis=1)
+    lo = np.where(first > 0, s[np.maximum(first - 1, 0)], 0.0)
+    hi = s[first]
+    for _ in range(24):
+        mid = 0.5 * (lo + hi)
+        u = unstable(mid[:, None])[:, 0]
+        lo, hi = np.where(u, lo, mid), np.where(u, mid, hi)
+    s_max = np.where(never, np.inf, lo)
     return float(np.min(s_max / r))

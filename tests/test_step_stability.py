@@ -32,14 +32,17 @@ def test_stable_step_against_closed_forms():
     roots = np.roots([1 / 24, -1 / 6, 1 / 2, -1])
     s_star = min(r.real for r in roots if abs(r.imag) < 1e-9 and r.real > 0)
     assert s_star == pytest.approx(2.7853, abs=1e-4)
-    assert discretize.stable_step([-2.0]) == pytest.approx(s_star / 2.0, abs=1e-3 / 2.0)
+    assert discretize.stable_step([-2.0]) == pytest.approx(s_star / 2.0, abs=1e-8)
     assert discretize.stable_step([-2.0]) <= s_star / 2.0  # never beyond the limit
     # explicit Euler: the disc |1 + z| <= 1; for λ = -1 ± i, (1 - h)² + h² <= 1 gives h <= 1
-    assert discretize.stable_step([-4.0], "euler") == pytest.approx(0.5, abs=1e-3)
-    assert discretize.stable_step([-1 + 1j, -1 - 1j], "euler") == pytest.approx(1.0, abs=2e-3)
+    assert discretize.stable_step([-4.0], "euler") == pytest.approx(0.5, abs=1e-8)
+    assert discretize.stable_step([-1 + 1j, -1 - 1j], "euler") == pytest.approx(1.0, abs=1e-8)
     # the fastest decaying mode decides; growing modes are the regulator's business
-    assert discretize.stable_step([-0.5, -3.0, 0.8, 0.0]) == pytest.approx(s_star / 3.0, abs=1e-3)
+    assert discretize.stable_step([-0.5, -3.0, 0.8, 0.0]) == pytest.approx(s_star / 3.0, abs=1e-8)
     assert discretize.stable_step([0.3, 1.0]) == np.inf
+    # many modes (a path's worth, repeated and distinct): the same limit as the fastest alone
+    many = np.concatenate([np.repeat([-0.5, -1.0 + 0.5j, -1.0 - 0.5j], 400), -np.linspace(0.1, 3.0, 500)])
+    assert discretize.stable_step(many) == pytest.approx(s_star / 3.0, abs=1e-8)
 
 
 def test_velocity_modes_are_the_jacobian_eigenvalues():
