@@ -165,6 +165,7 @@ def five_pendulums():
     return [pendulum(T=4.0 + 0.3 * i, N=40, constrained=True).replace(x0=[0.04 * i, 0.0]) for i in range(5)]
 
 
+@pytest.mark.slow  # the default suite's cold compile time (issue 13); CI runs it
 def test_chunked_batch_equals_one_vmap_and_separate_solves(five_pendulums):
     """chunk=2 on one device: 5 problems padded to 6, three vmap-ped chunks run one after
     another; the same plans as one vmap of all 5 and as 5 separate solves."""

@@ -72,6 +72,7 @@ def padded_and_not():
     return [pj.solve(build.build_problem(mis, pad=pad), g, options=opts) for pad in (True, False)]
 
 
+@pytest.mark.slow  # the default suite's cold compile time (issue 13); CI runs it
 def test_same_optimum_padded_or_not(padded_and_not):
     sp, su = padded_and_not
     assert sp.status_name == su.status_name == "converged"

@@ -320,7 +320,7 @@ def test_warm_start_at_the_last_barrier_stage_reaches_the_same_optimum():
 
 
 # -- coarse-to-fine start (Options.coarse) ----------------------------------------------
-@pytest.mark.parametrize("constrained", [False, True])
+@pytest.mark.parametrize("constrained", [False, pytest.param(True, marks=pytest.mark.slow)])  # issue 13
 def test_coarse_start_reaches_the_full_grid_optimum(constrained):
     prob = pendulum(constrained=constrained)
     guess = jnp.full((200, 1), 0.1)

@@ -156,15 +156,22 @@ def test_augmented_lq_matches_dense_kkt_solve():
     x, u, theta = _point(prob, 2)
     eps, delta = 1e-2, 1e-2
     disc = lambda th: discretization(free.with_theta(prob, th))  # noqa: E731
-    d = disc(theta)
-    first = _first_order_data(d, x, u, eps, delta, jnp.eye(2), jnp.eye(1), jnp.eye(2))
-    K, q_next, A, B, stages, hlx, hlu, mx = first
-    W, Wl, _ = derivatives.newton_weights(d, x, u, eps, delta, stages, q_next)
-    terms = free.theta_terms(prob, disc, x, u, theta, q_next, eps, delta)
-    # a convexified model (so that a minimiser exists for the random point)
-    W = W + 5.0 * jnp.eye(3)
-    WN = terms.WN + 5.0 * jnp.eye(4)
-    dirn, _ = free.augmented_lq(A, B, terms.C, W, terms.Wzt, terms.Wtt, WN, hlx, hlu, terms.hlt, terms.mx, terms.mt)
+
+    @jax.jit  # one compiled program: op by op, these pieces take about a minute of small compiles
+    def model(x, u, theta):
+        d = disc(theta)
+        first = _first_order_data(d, x, u, eps, delta, jnp.eye(2), jnp.eye(1), jnp.eye(2))
+        K, q_next, A, B, stages, hlx, hlu, mx = first
+        W, Wl, _ = derivatives.newton_weights(d, x, u, eps, delta, stages, q_next)
+        terms = free.theta_terms(prob, disc, x, u, theta, q_next, eps, delta)
+        # a convexified model (so that a minimiser exists for the random point)
+        W = W + 5.0 * jnp.eye(3)
+        WN = terms.WN + 5.0 * jnp.eye(4)
+        dirn, _ = free.augmented_lq(A, B, terms.C, W, terms.Wzt, terms.Wtt, WN, hlx, hlu, terms.hlt, terms.mx,
+                                    terms.mt)
+        return dirn, A, B, W, WN, hlx, hlu, terms
+
+    dirn, A, B, W, WN, hlx, hlu, terms = model(x, u, theta)
     assert bool(dirn.ok)
     N, n, m, p = 12, 2, 1, 2
     A, B, C, W, Wzt, Wtt = (np.asarray(a) for a in (A, B, terms.C, W, terms.Wzt, terms.Wtt))
@@ -268,6 +275,7 @@ def _check_min_time(mis):
     return res, T_ref
 
 
+@pytest.mark.slow  # the default suite's cold compile time (issue 13); CI runs it
 def test_example1_min_time_in_one_solve_matches_ipopt():
     from pronto_jax import examples
     _check_min_time(examples.example1("time", N=100))

@@ -318,8 +318,8 @@ SMALL_MISSION = pytest.mark.xdist_group("small_mission")
 
 
 @SMALL_MISSION
-@pytest.mark.parametrize("structure", [s if s == "1v1o" else pytest.param(s, marks=pytest.mark.slow)
-                                       for s in STRUCTURES])
+# all slow: the default suite's cold compile time (issue 13); CI runs them
+@pytest.mark.parametrize("structure", [pytest.param(s, marks=pytest.mark.slow) for s in STRUCTURES])
 def test_random_missions(structure):
     """solve_energy on random missions: no exception, no NaN; valid plans hold up in an
     independent re-simulation; physically impossible T are not valid (terminal error)."""

@@ -173,6 +173,7 @@ def test_flown_in_itself(same_truth):
     assert np.all(np.diff(res.executed.t) > 0)
 
 
+@pytest.mark.slow  # the default suite's cold compile time (issue 13); CI runs it
 def test_learns_a_current_error():
     """The truth's uniform current differs by (−0.15, 0.1) m/s: the learnt correction is that
     difference (it is exact for a uniform current), and the goal is reached."""
