@@ -51,7 +51,7 @@ from .projection import project
 from .regulator import regulator_and_costate
 from .solution import History, Solution, Status
 
-__all__ = ["solve", "coarsen_guess", "newton_step_data", "discretization", "Discretization", "TRACE_COUNT"]
+__all__ = ["solve", "coarsen_guess", "coarse_problem", "coarse_options", "refine", "newton_step_data", "discretization", "Discretization", "TRACE_COUNT"]
 
 #: Number of times the solve has been traced (compiled) in this process.
 TRACE_COUNT = {"solve": 0}
@@ -485,6 +485,19 @@ def solve(problem: Problem, guess=None, *, options: Optional[Options] = None) ->
     raised, and the last good iterate is kept.  ``solve`` can be ``jax.vmap``-ped
     over the data of the problem (``x0``, ``T``, ``params``) and the guess.
     """
+    alpha, mu, data, cfg = _prepare(problem, guess, options)
+    c = 1 if options is None else int(options.coarse)
+    if c > 1:
+        N = problem.N
+        if N % c or N // c < 2:
+            raise ValueError(f"options.coarse: expected a factor of N = {N} leaving at least 2 coarse steps, got {c}")
+        alpha, mu, data = _coarse_start(problem, alpha, mu, data, cfg, c)
+        cfg = cfg._replace(from_curve=True)
+    return _pronto(problem, alpha, mu, data, cfg)
+
+
+def _prepare(problem: Problem, guess, options: Optional[Options]):
+    """``(alpha, mu, data, cfg)`` of a solve: the guess parsed and the options as data and config."""
     if not isinstance(problem, Problem):
         raise ValueError(f"problem: expected a pronto_jax.Problem, got {type(problem).__name__}")
     options = Options() if options is None else options
@@ -512,20 +525,61 @@ def solve(problem: Problem, guess=None, *, options: Optional[Options] = None) ->
     hockey = tuple(bool(b) for b in problem.hockey_mask(k)) if k else ()
     cfg = _Config(int(options.max_iter), int(options.max_backtracks), len(eps),
                   options.integrator, bool(from_curve), hockey, options.polish_tol is not None)
-    c = int(options.coarse)
-    if c > 1:
-        N = problem.N
-        if N % c or N // c < 2:
-            raise ValueError(f"options.coarse: expected a factor of N = {N} leaving at least 2 coarse steps, got {c}")
-        alpha, mu, data = _coarse_start(problem, alpha, mu, data, cfg, c)
-        cfg = cfg._replace(from_curve=True)
-    return _pronto(problem, alpha, mu, data, cfg)
+    return alpha, mu, data, cfg
+
+
+def coarse_problem(problem: Problem, guess, c: int):
+    """The first half of ``Options.coarse = c`` as a solve of its own: ``(problem on every c-th
+    grid point, the guess there)``.  Solved with the options less ``coarse`` and ``polish_tol``
+    and handed to :func:`refine`, it gives what ``solve(problem, guess, options)`` gives with
+    ``options.coarse = c``, as two programs (which compile at once, in two threads)."""
+    N = problem.N
+    if c < 2 or N % c or N // c < 2:
+        raise ValueError(f"coarse: expected a factor of N = {N} leaving at least 2 coarse steps, got {c}")
+    alpha, mu, from_curve, _ = _parse_guess(problem, guess)
+    alpha_c, mu_c = coarsen_guess(alpha, mu, c)
+    return problem.replace(N=N // c), ((alpha_c, mu_c) if from_curve else mu_c)
+
+
+def coarse_options(options: Options) -> Options:
+    """The options of the coarse solve of :func:`coarse_problem` (no coarse start, no polish)."""
+    return options.replace(coarse=1, polish_tol=None)
+
+
+def refine(problem: Problem, coarse: Solution, *, options: Optional[Options] = None) -> Solution:
+    """The full-grid solve of ``Options.coarse`` from a coarse solution of :func:`coarse_problem`:
+    its states interpolated, its inputs held, starting at the last barrier stage if it
+    converged (and from its θ for free parameters).  ``options.coarse`` is ignored."""
+    options = Options() if options is None else options
+    c = problem.N // coarse.u.shape[0]
+    if c * coarse.u.shape[0] != problem.N:
+        raise ValueError(f"coarse: expected a solution on a grid that divides N = {problem.N}, got "
+                         f"{coarse.u.shape[0]} steps")
+    alpha, mu, data, cfg = _prepare(problem, _interpolate(coarse, c), options.replace(coarse=1))
+    return _pronto(problem, alpha, mu, _from_coarse(problem, data, cfg, coarse), cfg)
 
 
 def coarsen_guess(x, u, c: int):
     """A guess ``x (N+1, n)``, ``u (N, m)`` on every ``c``-th grid point: ``x[::c]`` and
     ``u`` averaged over each coarse step (``Options.coarse``; ``c`` divides ``N``)."""
     return x[::c], jnp.mean(u.reshape(u.shape[0] // c, c, -1), axis=1)
+
+
+def _interpolate(coarse: Solution, c: int):
+    """The full grid's start from a coarse solution: states linear between, inputs held."""
+    N = coarse.u.shape[0] * c
+    s = (jnp.arange(c) / c)[None, :, None]
+    x_fine = (coarse.x[:-1, None, :] * (1.0 - s) + coarse.x[1:, None, :] * s).reshape(N, -1)
+    return jnp.concatenate([x_fine, coarse.x[-1:]], axis=0), jnp.repeat(coarse.u, c, axis=0)
+
+
+def _from_coarse(problem: Problem, data, cfg: _Config, coarse: Solution):
+    """``data`` with the first barrier stage the last one if the coarse solve converged, and θ
+    from the coarse optimum for free parameters."""
+    data = data._replace(first_stage=jnp.where(coarse.converged, cfg.stages - 1, data.first_stage))
+    if problem.free is not None:  # the fine solve starts from the coarse optimum of θ
+        data = data._replace(theta0=jnp.stack([coarse.theta[nm] for nm in free.names(problem)]))
+    return data
 
 
 def _coarse_start(problem: Problem, alpha, mu, data, cfg: _Config, c: int):
@@ -535,14 +589,7 @@ def _coarse_start(problem: Problem, alpha, mu, data, cfg: _Config, c: int):
     states interpolated linearly, its inputs held over each coarse step, and the
     first barrier stage set to the last one if the coarse solve converged.
     """
-    N = problem.N
     alpha_c, mu_c = coarsen_guess(alpha, mu, c)
-    coarse = _pronto(problem.replace(N=N // c), alpha_c, mu_c, data, cfg._replace(polish=False))
-    s = (jnp.arange(c) / c)[None, :, None]
-    x_fine = (coarse.x[:-1, None, :] * (1.0 - s) + coarse.x[1:, None, :] * s).reshape(N, -1)
-    alpha = jnp.concatenate([x_fine, coarse.x[-1:]], axis=0)
-    mu = jnp.repeat(coarse.u, c, axis=0)
-    data = data._replace(first_stage=jnp.where(coarse.converged, cfg.stages - 1, data.first_stage))
-    if problem.free is not None:  # the fine solve starts from the coarse optimum of θ
-        data = data._replace(theta0=jnp.stack([coarse.theta[nm] for nm in free.names(problem)]))
-    return alpha, mu, data
+    coarse = _pronto(problem.replace(N=problem.N // c), alpha_c, mu_c, data, cfg._replace(polish=False))
+    alpha, mu = _interpolate(coarse, c)
+    return alpha, mu, _from_coarse(problem, data, cfg, coarse)

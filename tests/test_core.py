@@ -334,6 +334,17 @@ def test_coarse_start_reaches_the_full_grid_optimum(constrained):
     assert int(fine.iterations) < int(plain.iterations)
     if constrained:  # it started at the last barrier stage
         assert np.all(np.asarray(fine.history.eps)[: int(fine.iterations)] == float(plain.eps))
+    # the same start as two solves (the coarse one, then solver.refine; a mission's three programs)
+    opts = pj.Options(coarse=5)
+    pc, gc = core.coarse_problem(prob, guess, 5)
+    assert pc.N == 40 and gc.shape == (40, 1)
+    split = core.refine(prob, pj.solve(pc, gc, options=core.coarse_options(opts)), options=opts)
+    assert int(split.iterations) == int(fine.iterations) and split.status_name == "converged"
+    np.testing.assert_allclose(np.asarray(split.u), np.asarray(fine.u), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(split.K), np.asarray(fine.K), rtol=0, atol=1e-10)
+    assert float(split.cost) == pytest.approx(float(fine.cost), rel=1e-12)
+    with pytest.raises(ValueError, match="coarse"):
+        core.coarse_problem(prob, guess, 7)
 
 
 @pytest.mark.parametrize("coarse", [3, 200, 0, 2.0, True])

@@ -133,3 +133,37 @@ def test_minimum_time_strategies_agree():
 def test_minimum_time_rejects_an_unknown_strategy(strategy):
     with pytest.raises(ValueError, match="strategy"):
         solve_time(examples.example1("time", N=100), strategy=strategy)
+
+
+def test_coarse_factor_is_the_largest_that_leaves_80_steps():
+    import dataclasses
+
+    from pronto_jax.missions import build
+
+    def with_coarse(N, k):
+        m = examples.example1("energy", T=33.0, N=N)
+        return dataclasses.replace(m, tuning=dataclasses.replace(m.tuning, coarse=k))
+
+    assert build.coarse_factor(examples.example1("energy", T=33.0)) == 5  # the default tuning: up to 5
+    assert build.coarse_factor(with_coarse(500, 1)) == 1  # off
+    assert [build.coarse_factor(with_coarse(N, 5)) for N in (500, 400, 240, 160, 150, 97)] == [5, 5, 3, 2, 1, 1]
+    assert build.coarse_factor(with_coarse(500, 4)) == 4
+    with pytest.raises(ValueError, match="tuning coarse"):
+        with_coarse(500, 0)
+
+
+@pytest.mark.slow  # the full-grid solve's program of its own
+def test_example1_energy_without_the_coarse_start_is_the_same_plan(ex1_energy):
+    import dataclasses
+
+    m = ex1_energy.mission  # the default tuning: a coarse start at N/5
+    assert ex1_energy.iterations > int(ex1_energy.solution.iterations)  # the coarse solve's are counted
+    res = solve_energy(dataclasses.replace(m, tuning=dataclasses.replace(m.tuning, coarse=1)), 33.0)
+    assert res.valid and res.converged
+    # the same optimum of the same full-grid problem, to the solver's tolerance
+    assert float(res.solution.cost) == pytest.approx(float(ex1_energy.solution.cost), rel=1e-8)
+    # inputs within 0.05 rps (of 75): the last seconds' inputs barely change the cost
+    np.testing.assert_allclose(res.u, ex1_energy.u, atol=0.05)
+    np.testing.assert_allclose(res.energy_wh, ex1_energy.energy_wh, rtol=1e-6)
+    # from the coarse optimum the full grid only polishes
+    assert int(res.solution.iterations) == res.iterations > int(ex1_energy.solution.iterations)

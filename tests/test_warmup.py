@@ -42,7 +42,8 @@ def test_warmup_programs_are_the_missions_programs():
                         strategy="bisect")[0]
     kt = _chain_key(plan.single_program(examples.example1("time"), 20.0, objective="time", search=True))
     assert kt == _key(t) and kt[0] != _key(progs[0])[0]
-    assert kt[1] == _key(progs[0])[1]  # one verification program for both objectives
+    assert len(kt) == 2 and len(_key(progs[0])) == 3  # an energy plan at N = 500: a coarse start first
+    assert kt[-1] == _key(progs[0])[-1]  # one verification program for both objectives
     # other shapes, other keys
     assert len({_key(p) for p in warmup.programs(vehicles=[1, 2], obstacles=[0, 4], N=100,
                                                  strategy="bisect")}) == 2 * 2 * 2 * 2
@@ -50,7 +51,7 @@ def test_warmup_programs_are_the_missions_programs():
 
 def test_one_program_per_bucket():
     progs = warmup.programs(vehicles=[1], obstacles=[1, 2, 3, 4, 5], N=50, currents=["none"], objectives=["energy"])
-    assert [p.chain[1][2]["structure"].n_obstacles for p in progs] == [1, 4, 8]
+    assert [p.chain[-1][2]["structure"].n_obstacles for p in progs] == [1, 4, 8]
 
 
 @pytest.mark.parametrize("kw, name", [

@@ -353,6 +353,23 @@ def options(mission: Mission, *, search: bool = False) -> Options:
                    max_iter=tun.search_max_iter if search else tun.max_iter)
 
 
+#: A coarse-to-fine start needs at least this many coarse steps (:func:`coarse_factor`).
+COARSE_MIN_STEPS = 80
+
+
+def coarse_factor(mission: Mission, N: Optional[int] = None) -> int:
+    """The coarse-to-fine factor of a fixed-T plan of ``mission`` (``N``: default the mission's):
+    the largest ``k <= tuning.coarse`` dividing ``N`` with ``N / k >= COARSE_MIN_STEPS``, else 1.
+
+    The coarse solve (N/k steps) and a few full-grid iterations at the last barrier stage
+    reach the full grid's optimum (to the solver's tolerance) in less time once compiled; a
+    grid shorter than that cannot resolve the mission.  ``tuning.coarse = 1`` gives 1.
+    """
+    N = mission.N if N is None else int(N)
+    top = int(mission.tuning.coarse)
+    return max([k for k in range(2, top + 1) if N % k == 0 and N // k >= COARSE_MIN_STEPS] or [1])
+
+
 # -- initial guesses ---------------------------------------------------------------------------
 def _wrap(a):
     return (a + math.pi) % (2 * math.pi) - math.pi

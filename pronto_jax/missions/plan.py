@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import exec_cache, free, solve
+from .. import exec_cache, free, solve, solver
 from ..solution import Solution, Status, status_name
 from ..vehicles import medusa
 from ..verify import resimulate
@@ -299,7 +299,7 @@ def _result(mission, objective, T, sol, resim, metrics, *, timing=(float("nan"),
         mission=mission, objective=objective, T=float(T), t=np.asarray(sol.t), x=x, u=u,
         resim_t=np.asarray(resim.t), resim_x=np.asarray(resim.x).reshape(-1, V, build.NX).transpose(1, 0, 2),
         solution=sol, valid=valid, status=status, converged=bool(sol.converged),
-        iterations=int(sol.iterations), energy_wh=mt["energy_wh"],
+        iterations=int(sol.iterations) + int(mt.get("coarse_iterations", 0)), energy_wh=mt["energy_wh"],
         terminal_position_error_m=mt["terminal_position_error_m"],
         terminal_heading_error_deg=mt["terminal_heading_error_deg"],
         min_obstacle_clearance_m=_finite_or_none(mt["clearance_grid"]) if mission.obstacles else None,
@@ -351,6 +351,14 @@ def _solve_program(problem, guess, *, options):
     return solve(problem, guess, options=options)
 
 
+@functools.partial(jax.jit, static_argnames=("options",))
+def _refine_program(problem, coarse, *, options):
+    """The full-grid solve from a coarse one (:func:`pronto_jax.solver.refine`): the second of
+    the three programs of a single plan with a coarse-to-fine start (:func:`single_program`)."""
+    TRACE_COUNT["single"] += 1
+    return solver.refine(problem, coarse, options=options)
+
+
 @functools.partial(jax.jit, static_argnames=("structure",))
 def _check_program(problem, sol, *, structure):
     """The verification of a solved plan: the second program of a single plan.  Apart from the
@@ -391,40 +399,58 @@ def _compiled(fn, args, static):
 
 def single_program(mission: Mission, T: float, *, x0=None, goals=None, guess=None, objective: str = "energy",
                    search: bool = False):
-    """``[(program, args, static), (program, args, static)]``: the solve and the verification
-    of one plan of ``mission`` at ``T`` (the verification's ``args`` hold the solution's shapes,
-    ``jax.ShapeDtypeStruct`` s): what :func:`solve_energy` (``search=False``) and each step of
-    a bisection (``search=True``) compile, and ``pronto-jax warmup`` compiles ahead of time."""
+    """The programs of one plan of ``mission`` at ``T``, each ``(program, args, static)``: the
+    solve and the verification, and before them, for a plan that is not a search's
+    (``search=False``) on a grid long enough (:func:`build.coarse_factor`), the coarse solve
+    (the solve is then :func:`pronto_jax.solver.refine` of its solution).  A program after the
+    first takes ``(problem, the previous program's output)``; its ``args`` hold ``None`` there
+    (:func:`prepare_single` fills in the shapes).  What :func:`solve_energy` (``search=False``)
+    and each step of a bisection (``search=True``) compile, and ``pronto-jax warmup`` compiles
+    ahead of time."""
     st = build.structure_of(mission)
     prob = build.build_problem(mission, T, x0=x0, objective=objective, goals=goals)
     g = build.guess(mission, T, x0=x0, goals=goals) if guess is None else guess
-    solve_p = (_solve_program, (prob, g), dict(options=build.options(mission, search=search)))
-    return [solve_p, (_check_program, (prob, None), dict(structure=st))]
+    opts = build.options(mission, search=search)
+    c = 1 if search else build.coarse_factor(mission)
+    check = (_check_program, (prob, None), dict(structure=st))
+    if c == 1:
+        return [(_solve_program, (prob, g), dict(options=opts)), check]
+    pc, gc = solver.coarse_problem(prob, g, c)
+    return [(_solve_program, (pc, gc), dict(options=solver.coarse_options(opts))),
+            (_refine_program, (prob, None), dict(options=opts)), check]
 
 
 def prepare_single(programs):
-    """The executables ``(solve, verification)`` of :func:`single_program`'s programs and the
-    seconds spent getting them: the verification is traced while the solve compiles in a
-    thread, and both compile at once (about a third less wall time than one program holding
-    both, on two cores)."""
-    (fs, args_s, st_s), (fc, (prob, _), st_c) = programs
+    """The executables of :func:`single_program`'s programs and the seconds spent getting
+    them, ``(*executables, seconds)``: each program is traced while the one before compiles
+    in a thread, and they compile two at once (about a third less wall time than one
+    program holding the solve and the verification, on two cores)."""
     t0 = time.perf_counter()
-    ps = exec_cache.start(fs, args_s, st_s)
-    pc = exec_cache.start(fc, (prob, ps.out_info), st_c)
-    exe_s, _ = ps.result()
-    exe_c, _ = pc.result()
-    return exe_s, exe_c, time.perf_counter() - t0
+    pending, prev = [], None
+    for fn, args, static in programs:
+        if prev is not None:
+            args = (args[0], prev.out_info)
+        prev = exec_cache.start(fn, args, static)
+        pending.append(prev)
+    exes = [p.result()[0] for p in pending]
+    return (*exes, time.perf_counter() - t0)
 
 
 def _run_single(programs):
-    """Get the two programs of :func:`single_program` and run them;
+    """Get the programs of :func:`single_program` and run them;
     ``(sol, resim, metrics), (compile seconds, run seconds)``."""
-    (_, args_s, _), (_, (prob, _), _) = programs
-    exe_s, exe_c, compile_s = prepare_single(programs)
+    *exes, compile_s = prepare_single(programs)
+    (_, args0, _), (_, (prob, _), _) = programs[0], programs[-1]
     t1 = time.perf_counter()
-    sol = exe_s(*args_s)
-    resim, mt = exe_c(prob, sol)
+    sol = exes[0](*args0)
+    coarse_it = 0
+    for exe in exes[1:-1]:  # the full-grid solve from the coarse one
+        coarse_it += sol.iterations
+        sol = exe(prob, sol)
+    resim, mt = exes[-1](prob, sol)
     jax.block_until_ready(mt)
+    if len(exes) > 2:
+        mt = dict(mt, coarse_iterations=coarse_it)
     return (sol, resim, mt), (compile_s, time.perf_counter() - t1)
 
 

@@ -259,7 +259,15 @@ class Tuning:
     formation.  Their defaults are of the size of the energy
     regulariser (0.1 rad/s of yaw costs 0.01 per s, a follower 20° off the leader's
     heading 0.036 per s, the 0.02-weighted power of a vehicle at full speed about 0.03
-    per s); minimum-energy plans do not use them.
+    per s); minimum-energy plans do not use them.  coarse: the largest coarse-to-fine
+    factor of a single fixed-T plan (``Options.coarse``,
+    :func:`pronto_jax.missions.build.coarse_factor`; 1 turns it off): the plan is first
+    solved on every k-th grid point, k the largest factor of N up to ``coarse`` that leaves
+    at least 80 coarse steps, and the full grid starts from that optimum at the last
+    barrier stage.  Each solve is faster once compiled, for one more program to compile
+    and load (BENCHMARKS.md, "Coarse-to-fine plans"); the optimum is the full grid's, to the
+    solver's tolerance.  Grids too short for it (N < 160), minimum-time searches and
+    multi-starts (which have their own coarse grid) solve on the full grid from the start.
     """
 
     terminal_position: float = 100.0
@@ -279,6 +287,7 @@ class Tuning:
     starts: int = 8
     time_yaw_rate_weight: float = 1.0
     time_alignment_weight: float = 0.3
+    coarse: int = 5
 
     def __post_init__(self):
         for name in ("terminal_position", "terminal_heading", "energy_weight", "time_energy_weight",
@@ -291,7 +300,7 @@ class Tuning:
         if min(q) <= 0:
             raise ValueError(f"tuning Q_r: expected 6 positive weights, got {self.Q_r!r}")
         object.__setattr__(self, "Q_r", q)
-        for name in ("barrier_stages", "max_iter", "search_max_iter", "starts"):
+        for name in ("barrier_stages", "max_iter", "search_max_iter", "starts", "coarse"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"tuning {name}: expected a positive integer, got {v!r}")
