@@ -51,7 +51,8 @@ class EnergyCase:
         mis, x0, goals = self.data(N)
         prob = build.build_problem(mis, self.T, x0=x0, objective="energy", goals=goals)
         g = build.guess(mis, self.T, x0=x0, goals=goals)
-        return mis, prob, g, build.options(mis), x0, goals
+        # the mission's own options: a coarse-to-fine start where the grid allows (build.coarse_factor)
+        return mis, prob, g, build.options(mis).replace(coarse=build.coarse_factor(mis)), x0, goals
 
 
 @dataclasses.dataclass(frozen=True)

@@ -17,23 +17,26 @@ def bench_energy_case(case, *, N, repeats, cache, hard=True, first_order="lbfgs"
     optimum against IPOPT-hard's; the bench.json case entry (:data:`pronto_bench.report.CASE_FIELDS`)."""
     import numpy as np
 
-    import pronto_jax as pj
-    from pronto_jax.solver import coarsen_guess
-
     from . import peers
     mis, prob, g, opts, x0, goals = case.problem(N)
     log(f"{case.name}: N={prob.N}, T={float(prob.T):.3f}: PRONTO (compile + {repeats} warm solves)")
     pr, sol = run_pronto_cached(cache, prob, g, opts, repeats)
+    if opts.coarse > 1:  # the mission's default: a coarse-to-fine start (build.coarse_factor)
+        _count_coarse(pr, prob, g, opts)
     runs, failed = [pr], []
     kc = coarse_factor(prob.N)
-    if coarse and kc > 1:
+    if coarse and opts.coarse > 1:
+        # the same problem without the coarse start: the full grid from the guess
+        log(f"{case.name}: PRONTO on the full grid alone (Options(coarse=1))")
+        prf, _ = run_pronto_cached(cache, prob, g, opts.replace(coarse=1), repeats)
+        prf.solver = "pronto-full-grid"
+        runs.append(prf)
+    elif coarse and kc > 1:
         # PRONTO with the coarse-to-fine start (Options.coarse): the same full-grid problem
         log(f"{case.name}: PRONTO with Options(coarse={kc}) (a first solve on N/{kc} = {prob.N // kc} steps)")
         prc, _ = run_pronto_cached(cache, prob, g, opts.replace(coarse=kc), repeats)
-        coarse_sol = pj.solve(prob.replace(N=prob.N // kc), coarsen_guess(*g, kc), options=opts)
+        _count_coarse(prc, prob, g, opts.replace(coarse=kc))
         prc.solver = f"pronto-coarse{kc}"
-        prc.extra.update(coarse=kc, coarse_iterations=int(coarse_sol.iterations), fine_iterations=prc.iterations)
-        prc.iterations = int(coarse_sol.iterations) + prc.iterations  # coarse + full grid
         runs.append(prc)
     eps, delta = pr.extra["eps"], pr.extra["delta"]
     ie_run = None
@@ -107,7 +110,7 @@ def bench_energy_case(case, *, N, repeats, cache, hard=True, first_order="lbfgs"
         out["pronto_from_ipopt"] = None
         if (out["pronto_vs_ipopt_rel_diff"] or 0.0) > 1e-6:
             import jax.numpy as jnp
-            o1 = opts.replace(eps_start=eps, delta_start=delta, barrier_stages=1)
+            o1 = opts.replace(eps_start=eps, delta_start=delta, barrier_stages=1, coarse=1)
             gi = (jnp.asarray(ie_run.x), jnp.asarray(ie_run.u))
             log(f"{case.name}: the optima differ; PRONTO from IPOPT's solution (one barrier stage)")
             pi, _ = run_pronto_cached(cache, prob, gi, o1, 1)
@@ -123,6 +126,18 @@ def bench_energy_case(case, *, N, repeats, cache, hard=True, first_order="lbfgs"
         trials=int(np.sum(pr.extra["backtracks"])),
         per_iteration_s=json_float(out["solvers"]["pronto"]["warm_median_s"] / max(1, pr.iterations)))
     return out
+
+
+def _count_coarse(run, prob, g, opts):
+    """A coarse-to-fine run's iterations: the coarse solve's and the full grid's (``run.extra``)."""
+    import pronto_jax as pj
+    from pronto_jax import solver
+
+    kc = int(opts.coarse)
+    pc, gc = solver.coarse_problem(prob, g, kc)
+    coarse_sol = pj.solve(pc, gc, options=solver.coarse_options(opts))
+    run.extra.update(coarse=kc, coarse_iterations=int(coarse_sol.iterations), fine_iterations=run.iterations)
+    run.iterations = int(coarse_sol.iterations) + run.iterations  # coarse + full grid
 
 
 def _hard_peers(out):

@@ -1,6 +1,7 @@
 """The speed targets that ``pronto-bench`` checks its measurements against: a 32-value T
-sweep at most 4x one solve, warm time linear in N, 10x IPOPT's warm time, compile under 5 s,
-process start to a plotted Example 1 under 20 s.
+sweep at most 4x one solve, warm time linear in N, 10x IPOPT's warm time (on the same barrier
+problem, and with hard constraints), 3x fatrop's, compile under 5 s, process start to a
+plotted Example 1 under 20 s.
 """
 from __future__ import annotations
 
@@ -57,11 +58,26 @@ def targets(res) -> list:
     else:
         add("speedup_vs_ipopt", "PRONTO warm >= 10x faster than IPOPT warm on Example 1 energy", None, None,
             "not measured")
+    hp = (ex1 or {}).get("hard_peers") or {}
+    for peer, goal in (("ipopt-hard", 10.0), ("fatrop-hard-jit", 3.0), ("fatrop-hard", 3.0)):
+        e = hp.get(peer)
+        if e is None or e.get("over_pronto_warm") is None:
+            continue
+        r = e["over_pronto_warm"]
+        add(f"speedup_vs_{peer}", f"PRONTO warm >= {goal:g}x faster than {peer} (what a CasADi user writes) "
+            f"on Example 1 energy", r, r >= goal,
+            f"{peer} {e['warm_median_s']:.3g} s ({e['iterations']} it) vs PRONTO "
+            f"{ex1['solvers']['pronto']['warm_median_s']:.3g} s ({ex1['solvers']['pronto']['iterations']} it); "
+            f"CPU-time ratio {cell(e.get('over_pronto_cpu'))}; plain cost {cell(e.get('rel_diff_to_ipopt_hard'))} "
+            f"from IPOPT-hard's")
     if ex1:
         c = ex1["solvers"]["pronto"]["setup_s"]
         add("compile", "compile < 5 s (Example 1 energy, cold cache)", c, c < 5.0,
             f"jit(pj.solve).lower().compile() at N={ex1['N']}; "
-            f"{'shared with an earlier compile' if ex1['solvers']['pronto']['extra'].get('compile_shared') else 'cold'}")
+            + (f"Options(coarse={ex1['solvers']['pronto']['extra']['coarse']}): the coarse and the full-grid solve in "
+               f"one program (a mission compiles them as two, at once); "
+               if ex1['solvers']['pronto']['extra'].get('coarse') else "")
+            + f"{'shared with an earlier compile' if ex1['solvers']['pronto']['extra'].get('compile_shared') else 'cold'}")
     else:
         add("compile", "compile < 5 s", None, None, "not measured")
     from .multistart import target as multistart_target
