@@ -28,7 +28,7 @@ import numpy as np
 
 from ..currents import Current
 from ..vehicles.medusa import MedusaParams
-from .spec import OBJECTIVES, WAYPOINT_MODES, Formation, Mission, Obstacle, Tuning, Vehicle, Waypoint, check_number, formation_places
+from .spec import OBJECTIVES, WAYPOINT_LEGS, WAYPOINT_MODES, Formation, Mission, Obstacle, Tuning, Vehicle, Waypoint, check_number, formation_places
 
 __all__ = ["MissionFileError", "load_mission", "loads_mission", "mission_to_toml", "save_mission",
            "TABLES", "CURRENT_KINDS", "MODELS"]
@@ -41,7 +41,7 @@ CURRENT_KINDS = {"none": (), "uniform": ("velocity",), "shear_tanh": ("amplitude
 #: Vehicle models a file may name.
 MODELS = ("medusa",)
 
-_MISSION_KEYS = ("name", "objective", "T", "T_bounds", "N", "waypoint_mode")
+_MISSION_KEYS = ("name", "objective", "T", "T_bounds", "N", "waypoint_mode", "waypoint_legs")
 _VEHICLE_KEYS = ("name", "model", "start", "goal", "start_latlon", "goal_latlon", "params")
 _OBSTACLE_KEYS = ("center", "radius", "safety", "velocity", "track", "appear_at")
 _GEO_KEYS = ("origin", "land_safety")
@@ -238,6 +238,10 @@ def _read_mission(doc: dict, default_name: str, base_dir: Optional[str] = None) 
     if waypoint_mode not in WAYPOINT_MODES:
         raise _Invalid("mission.waypoint_mode", f"expected {' or '.join(json.dumps(o) for o in WAYPOINT_MODES)}, "
                                                 f"got {_show(waypoint_mode)}")
+    waypoint_legs = _string(mt.get("waypoint_legs", "free"), "mission.waypoint_legs")
+    if waypoint_legs not in WAYPOINT_LEGS:
+        raise _Invalid("mission.waypoint_legs", f"expected {' or '.join(json.dumps(o) for o in WAYPOINT_LEGS)}, "
+                                                f"got {_show(waypoint_legs)}")
 
     geo = _read_geo(doc.get("geo"))
     current = _read_current(doc.get("current"), base_dir=base_dir, geo=geo)
@@ -329,7 +333,7 @@ def _read_mission(doc: dict, default_name: str, base_dir: Optional[str] = None) 
                    objective=objective, T=T, T_bounds=T_bounds, N=N, current=current,
                    obstacles=tuple(obstacles), vehicle_distance=vehicle_distance, formation=formation,
                    waypoints=tuple(waypoints), tuning=tuning, name=name, geo=geo,
-                   waypoint_mode=waypoint_mode)
+                   waypoint_mode=waypoint_mode, waypoint_legs=waypoint_legs)
 
 
 def _read_geo(gt):
@@ -685,6 +689,8 @@ def mission_to_toml(mission: Mission) -> str:
     L.append(f"N = {int(mission.N)}")
     if mission.waypoint_mode != "route":
         L.append(f"waypoint_mode = {_fmt_str(mission.waypoint_mode)}")
+    if mission.waypoint_legs != "free":
+        L.append(f"waypoint_legs = {_fmt_str(mission.waypoint_legs)}")
 
     geo = mission.geo
     if geo is not None:

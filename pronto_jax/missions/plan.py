@@ -195,6 +195,7 @@ class MissionResult:
     min_land_clearance_resim_m: Optional[float] = None  # the same on the re-simulation
     waypoint_error_m: Optional[np.ndarray] = None  # a route's passage distances (m), grid
     waypoint_error_resim_m: Optional[np.ndarray] = None  # … and in the re-simulation
+    waypoint_time_s: Optional[np.ndarray] = None  # a route's passage times (s, physical) of those way-points
     candidates: list = dataclasses.field(default_factory=list)  # multistart.Candidate, one per start
     solves: int = 1  # PRONTO solves that produced the plan (a T search: one per T; way-points: all legs)
 
@@ -245,6 +246,8 @@ class MissionResult:
         if self.waypoint_error_m is not None:
             extra["waypoint_error_m"] = [float(v) for v in self.waypoint_error_m]
             extra["waypoint_error_resim_m"] = [float(v) for v in self.waypoint_error_resim_m]
+        if self.waypoint_time_s is not None:
+            extra["waypoint_time_s"] = [float(v) for v in self.waypoint_time_s]
         out = dict(
             mission=self.mission.name, objective=self.objective, T=float(self.T),
             energy_wh=self.total_energy_wh, valid=bool(self.valid), converged=bool(self.converged),

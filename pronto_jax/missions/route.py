@@ -41,6 +41,7 @@ stays within the formation tolerance, on the grid and in the re-simulation.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import time
@@ -50,7 +51,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import Problem, memory, solve
+from .. import Problem, free, memory, solve
 from ..solution import Status
 from ..verify import resimulate
 from ..vehicles import medusa
@@ -69,11 +70,58 @@ class RouteStructure(NamedTuple):
     base: build.Structure
     n_passages: int  # intermediate way-points (the last is the goal)
     formation: bool  # formation tolerance constraints (several vehicles in formation)
+    warp: bool = False  # the time warp of free leg durations (a route with passages, legs "free")
 
 
 def structure_of(mission: Mission) -> RouteStructure:
     st = build.structure_of(mission)
-    return RouteStructure(st, len(mission.waypoints) - 1, st.leader is not None and mission.n_vehicles > 1)
+    J = len(mission.waypoints) - 1
+    return RouteStructure(st, J, st.leader is not None and mission.n_vehicles > 1,
+                          J > 0 and mission.waypoint_legs == "free")
+
+
+# -- the time warp: free leg durations on a fixed grid ---------------------------------------
+#: Bounds of each leg's rate ``a_j`` (``j ≥ 1``) relative to the first leg's ``a_0 = 1``: a leg
+#: at most 4 times as long or as short per unit of nominal time as the first.
+LEG_RATE_BOUNDS = (0.25, 4.0)
+
+
+def leg_rate_names(n_passages: int) -> tuple:
+    """The params keys of the free leg rates ``a_1 … a_J`` (``a_0 = 1`` is fixed)."""
+    return tuple(f"leg_rate_{j}" for j in range(1, n_passages + 1))
+
+
+def _rate_nodes(p, n_passages):
+    """The rate's nodes ``(τ (2L,), v (2L,))``, ``L = n_passages + 1`` legs (unnormalised)."""
+    a = jnp.stack([jnp.ones((), jnp.float64)] + [jnp.asarray(p[nm], jnp.float64)
+                                                   for nm in leg_rate_names(n_passages)])
+    return p["warp_t"], jnp.repeat(a, 2)
+
+
+def _raw_warp(t, tau, v):
+    """``∫_0^t`` of the piecewise-linear rate with nodes ``(τ, v)`` (closed form, segment by segment)."""
+    lo, L = tau[:-1], tau[1:] - tau[:-1]
+    s = jnp.clip(t - lo, 0.0, L)
+    slope = (v[1:] - v[:-1]) / jnp.where(L > 0, L, 1.0)
+    return jnp.sum(s * (v[:-1] + 0.5 * slope * s))
+
+
+def warp(t, p, n_passages):
+    """``(φ(t), σ(t))``: the physical time at nominal time ``t`` and its rate ``σ = dφ/dt``.
+
+    ``σ`` is piecewise linear in ``t``: ``a_j`` on leg ``j`` (nominal ``[t_{k_j}, t_{k_{j+1}}]``)
+    except in the leg's first grid step, where it ramps from ``a_{j−1}`` to ``a_j``;
+    normalised so that ``φ(T) = T``.  Its kinks sit at grid times only, so it is smooth
+    inside every RK step.  All ``a = 1`` gives ``φ(t) = t``, ``σ = 1``.
+    """
+    tau, v = _rate_nodes(p, n_passages)
+    scale = tau[-1] / _raw_warp(tau[-1], tau, v)
+    return scale * _raw_warp(t, tau, v), scale * jnp.interp(t, tau, v)
+
+
+def physical_times(t, p, n_passages):
+    """``φ(t)`` for an array of nominal times ``t`` (the grid, the re-simulation's samples)."""
+    return jax.vmap(lambda tk: warp(tk, p, n_passages)[0])(jnp.ravel(t)).reshape(jnp.shape(t))
 
 
 def _leader(st: RouteStructure) -> int:
@@ -97,6 +145,10 @@ def functions(st: RouteStructure):
             return formation_places(pose, p["offsets"])
         return jnp.broadcast_to(p["end"], (V, 2))
 
+    def phys(t, p):
+        """``(φ(t), σ(t))``, or ``(t, 1)`` without the warp."""
+        return warp(t, p, J) if st.warp else (t, 1.0)
+
     def m(X, p):
         x = X.reshape(V, NX)
         dp = x[:, :2] - end_places(x, p)
@@ -104,7 +156,7 @@ def functions(st: RouteStructure):
         head = (1.0 - p["head_free"]) * p["w_head"] * jnp.sum(2.0 * (1.0 - jnp.cos(dpsi)))
         return p["w_pos"] * jnp.sum(dp * dp) + head
 
-    def l_route(X, U, t, p):
+    def l_plain(X, U, t, p):
         x = X.reshape(V, NX)
         val = l(X, U, t, p) + p["yaw_rate_weight"] * jnp.sum(x[:, medusa.IR] ** 2)
         if st.formation:
@@ -112,9 +164,20 @@ def functions(st: RouteStructure):
             val = val + p["alignment_weight"] * jnp.sum(2.0 * (1.0 - jnp.cos(dpsi)))
         return val
 
+    if st.warp:
+        def f_route(X, U, t, p):  # dx/dt = σ(t) f(x, u, φ(t))
+            tp, rate = warp(t, p, J)
+            return rate * f(X, U, tp, p)
+
+        def l_route(X, U, t, p):  # h l_route = (φ(t + h) − φ(t)) l: the physical step's cost
+            tp = warp(t, p, J)[0]
+            return (warp(t + p["h"], p, J)[0] - tp) / p["h"] * l_plain(X, U, tp, p)
+    else:
+        f_route, l_route = f, l_plain
+
     def c(X, U, t, p):
         x = X.reshape(V, NX)
-        parts = [c_base(X, U, t, p)]
+        parts = [c_base(X, U, phys(t, p)[0], p)]  # obstacles at physical time; passages at nominal t
         if st.formation:
             target = formation_places(x[lead, :3], p["offsets"])
             e = x[followers, :2] - target[followers]
@@ -130,7 +193,7 @@ def functions(st: RouteStructure):
         return jnp.concatenate(parts)
 
     hockey = tuple(hockey_base) + (False,) * ((V - 1) * st.formation + 2 * J)
-    return f, l_route, m, c, hockey
+    return f_route, l_route, m, c, hockey
 
 
 # -- the route's numbers ---------------------------------------------------------------------
@@ -171,12 +234,13 @@ def passage_indices(mission: Mission) -> np.ndarray:
 
 
 def route_params(mission: Mission, T: float, *, objective: Optional[str] = None,
-                 smooth: Optional[bool] = None) -> dict:
+                 smooth: Optional[bool] = None, rates=None) -> dict:
     """The data of the route problem at final time ``T`` (a pytree of float64 arrays).
 
     ``smooth``: whether the running cost has the yaw-rate and heading-alignment terms
     (the tuning's ``time_yaw_rate_weight``, ``time_alignment_weight``; their weights are
-    0 otherwise); default: for the ``"time"`` objective.
+    0 otherwise); default: for the ``"time"`` objective.  ``rates``: the leg rates
+    ``a_1 … a_J`` of the time warp (free legs; default all 1, the fixed split).
     """
     T = check_number("T", T, positive=True)
     tun = mission.tuning
@@ -202,6 +266,15 @@ def route_params(mission: Mission, T: float, *, objective: Optional[str] = None,
         p["wp_t"] = f64(k[:-1] * h)
         p["wp_heading"] = f64([0.0 if w.heading is None else w.heading for w in inner])
         p["wp_head_on"] = f64([0.0 if w.heading is None else 1.0 for w in inner])
+    if structure_of(mission).warp:
+        J = len(inner)
+        tk = k[:-1] * h
+        p["warp_t"] = f64(np.concatenate([[0.0], np.stack([tk, tk + h], axis=1).reshape(-1), [T]]))
+        rates = np.ones(J) if rates is None else np.asarray(rates, dtype=float).reshape(-1)
+        if rates.shape != (J,):
+            raise ValueError(f"rates: expected {J} leg rates, got {rates.shape[0]}")
+        for nm, a in zip(leg_rate_names(J), rates):
+            p[nm] = f64(a)
     return p
 
 
@@ -220,16 +293,24 @@ def route_goals(mission: Mission) -> np.ndarray:
 
 
 def build_route(mission: Mission, T: float, *, objective: Optional[str] = None,
-                smooth: Optional[bool] = None) -> Problem:
-    """The PRONTO problem of the whole route at final time ``T`` (``smooth``: :func:`route_params`)."""
+                smooth: Optional[bool] = None, rates=None) -> Problem:
+    """The PRONTO problem of the whole route at final time ``T`` (``smooth``, ``rates``:
+    :func:`route_params`); with free legs (``mission.waypoint_legs``) the leg rates are
+    free parameters in :data:`LEG_RATE_BOUNDS` (``rates`` their start)."""
     if not mission.waypoints:
         raise ValueError("waypoints: a route needs at least one way-point")
     st = structure_of(mission)
     f, l, m, c, hockey = functions(st)
     V = mission.n_vehicles
-    return Problem(f, l, m, build.initial_state(mission), T, mission.N, route_params(mission, T, objective=objective, smooth=smooth),
+    params = route_params(mission, T, objective=objective, smooth=smooth, rates=rates)
+    legs = {nm: LEG_RATE_BOUNDS for nm in leg_rate_names(st.n_passages)} if st.warp else None
+    if legs:
+        lo, hi = LEG_RATE_BOUNDS
+        for nm in legs:  # a start on or past a bound (e.g. a previous optimum) moved inside
+            params[nm] = jnp.clip(params[nm], lo + 1e-3 * (hi - lo), hi - 1e-3 * (hi - lo))
+    return Problem(f, l, m, build.initial_state(mission), T, mission.N, params,
                    constraints=c, n_inputs=NU * V, hockey_stick=hockey,
-                   separable=build.vehicle_blocks(V) if V > 1 else None)
+                   separable=build.vehicle_blocks(V) if V > 1 else None, free=legs)
 
 
 def check_memory(mission: Mission, *, batch: int = 1) -> int:
@@ -394,7 +475,17 @@ def route_metrics(st: RouteStructure, problem: Problem, sol, resim):
     """:func:`plan.plan_metrics` with the route's end, passages and formation (arrays)."""
     V, lead = st.base.n_vehicles, _leader(st)
     p = problem.params
-    m = plan.plan_metrics(st.base, problem, sol, resim)
+    if st.warp:  # the grid's and the re-simulation's physical times φ(t)
+        t_g, t_r = physical_times(sol.t, p, st.n_passages), physical_times(resim.t, p, st.n_passages)
+    else:
+        t_g, t_r = sol.t, resim.t
+    m = plan.plan_metrics(st.base, problem, dataclasses.replace(sol, t=t_g), dataclasses.replace(resim, t=t_r))
+    if st.warp:  # energy over the physical steps φ(t_{k+1}) − φ(t_k), inputs held on each
+        dt = jnp.diff(t_g)
+        m["energy_wh"] = jax.vmap(
+            lambda uu, vp: jnp.sum(dt * jax.vmap(medusa.power, (0, None))(uu, vp)) / 3600.0,
+            (1, 0))(sol.u.reshape(-1, V, NU), p["vehicles"])
+    m["t_phys"], m["resim_t_phys"] = t_g, t_r
     xN = sol.x[-1].reshape(V, NX)
     psi = jnp.where(p["head_free"] > 0, xN[lead, medusa.IPSI], p["end_heading"])
     pose = jnp.concatenate([p["end"], psi[None]])
@@ -414,6 +505,7 @@ def route_metrics(st: RouteStructure, problem: Problem, sol, resim):
     ok &= (m["rps_min"] >= jnp.min(vp.n_min) - 1e-9) & (m["rps_max"] <= jnp.max(vp.n_max) + 1e-9)
     if st.n_passages:
         k = p["wp_k"]
+        m["waypoint_time"] = t_g[k]
         xg = sol.x[k].reshape(-1, V, NX)[:, lead]
         xr = resim.x_at_grid[k].reshape(-1, V, NX)[:, lead]
         for name, xs in (("waypoint_grid", xg), ("waypoint_resim", xr)):
@@ -432,6 +524,8 @@ def route_metrics(st: RouteStructure, problem: Problem, sol, resim):
 
 def _check(st, problem, guess_xu, options):
     sol = solve(problem, guess_xu, options=options)
+    if problem.free is not None:  # verify the plan at the leg rates found
+        problem = free.with_theta(problem, jnp.stack([sol.theta[nm] for nm in free.names(problem)]))
     vp = problem.params["vehicles"]
     lo, hi = jnp.repeat(vp.n_min, NU), jnp.repeat(vp.n_max, NU)
     resim = resimulate(problem, sol, samples_per_step=plan.RESIM_SAMPLES, input_bounds=(lo, hi),
@@ -456,8 +550,8 @@ def _batch(problems, gx, gu, *, structure, options):
     return jax.vmap(lambda pr, x, u: _check(structure, pr, (x, u), options))(problems, gx, gu)
 
 
-def _problem(mission, T, objective, smooth=False):
-    prob = build_route(mission, T, objective=objective, smooth=smooth)
+def _problem(mission, T, objective, smooth=False, rates=None):
+    prob = build_route(mission, T, objective=objective, smooth=smooth, rates=rates)
     p = dict(prob.params)
     p["end_radius"] = jnp.asarray(mission.waypoints[-1].radius, dtype=jnp.float64)
     if len(mission.waypoints) > 1:
@@ -474,9 +568,11 @@ def _result(mission, objective, T, out, timing, **extra):
     if extra.get("searched_T") is not None:  # a route's T search: one solve per T tried
         extra.setdefault("solves", len(extra["searched_T"]))
     res = plan._result(mission, objective, T, sol, resim, mt, timing=timing, **extra)
+    res.t, res.resim_t = np.asarray(mt["t_phys"]), np.asarray(mt["resim_t_phys"])  # physical times
     if mission.waypoints[:-1]:
         res.waypoint_error_m = np.asarray(mt["waypoint_grid"])
         res.waypoint_error_resim_m = np.asarray(mt["waypoint_resim"])
+        res.waypoint_time_s = np.asarray(mt["waypoint_time"])
     if res.valid:
         return res
     reasons = [] if res.message.endswith("a propeller speed outside its limits") else [res.message]
@@ -502,9 +598,9 @@ def _result(mission, objective, T, out, timing, **extra):
     return res
 
 
-def _run_one(mission, T, objective, *, search, clock, smooth=False, start=None):
+def _run_one(mission, T, objective, *, search, clock, smooth=False, start=None, rates=None):
     st = structure_of(mission)
-    prob = _problem(mission, T, objective, smooth)
+    prob = _problem(mission, T, objective, smooth, rates)
     g = guess(mission, T) if start is None else start
     opts = build.options(mission, search=search)
     exe, compile_s = plan._compiled(_single, (prob, g), dict(structure=st, options=opts))
@@ -557,7 +653,8 @@ def _smooth(mission, T, out, clock):
     if not bool(out[2]["valid"]) or (tun.time_yaw_rate_weight == 0.0 and tun.time_alignment_weight == 0.0):
         return out, 0, ""
     sol = out[0]
-    new = _run_one(mission, T, "time", search=False, clock=clock, smooth=True, start=(sol.x, sol.u))
+    rates = [sol.theta[nm] for nm in leg_rate_names(len(mission.waypoints) - 1)] if sol.theta else None
+    new = _run_one(mission, T, "time", search=False, clock=clock, smooth=True, start=(sol.x, sol.u), rates=rates)
     if bool(new[2]["valid"]):
         return new, 1, ""
     return out, 1, " (the smoothing re-solve at this T was not valid: the search's plan)"

@@ -23,6 +23,9 @@ OBJECTIVES = ("energy", "time")
 #: passed within its radius, :mod:`pronto_jax.missions.route`) or "legs" (a chain of legs, each
 #: ending at the way-point's exact pose, :mod:`pronto_jax.missions.waypoints`).
 WAYPOINT_MODES = ("route", "legs")
+#: How a route's leg durations are set: "free" (decision variables of the solve, the time warp of
+#: :mod:`pronto_jax.missions.route`) or "fixed" (fractions of T from the leg lengths).
+WAYPOINT_LEGS = ("free", "fixed")
 
 
 def _vec(name, value, size):
@@ -307,7 +310,9 @@ class Mission:
     ``vehicle_distance`` the minimum separation D_v between any two vehicles
     (thesis eq. 31), None for no collision constraints.  ``waypoint_mode`` (one of
     :data:`WAYPOINT_MODES`): how way-points are flown; in a "route" ``T``, ``T_bounds``
-    and ``N`` are the whole route's, in "legs" each leg's.
+    and ``N`` are the whole route's, in "legs" each leg's.  ``waypoint_legs`` (one of
+    :data:`WAYPOINT_LEGS`): in a route, whether the solver chooses the leg durations
+    ("free", default) or they are fixed fractions of T from the leg lengths ("fixed").
     """
 
     vehicles: tuple
@@ -324,6 +329,7 @@ class Mission:
     name: str = "mission"
     geo: Optional[Geo] = None
     waypoint_mode: str = "route"
+    waypoint_legs: str = "free"
 
     def __post_init__(self):
         vehicles = _items("vehicles", self.vehicles, "Vehicle objects")
@@ -373,6 +379,8 @@ class Mission:
             raise ValueError(f"tuning: expected a Tuning, got {type(self.tuning).__name__}")
         if self.waypoint_mode not in WAYPOINT_MODES:
             raise ValueError(f"waypoint_mode: expected one of {WAYPOINT_MODES}, got {self.waypoint_mode!r}")
+        if self.waypoint_legs not in WAYPOINT_LEGS:
+            raise ValueError(f"waypoint_legs: expected one of {WAYPOINT_LEGS}, got {self.waypoint_legs!r}")
         self._check_geometry()
         self._check_ocean()
 
