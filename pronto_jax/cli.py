@@ -282,6 +282,10 @@ def _solve(mission, args, say):
                 bar.update(1)
 
         kw["progress"] = progress
+    elif mission.waypoints:  # a route (missions.route): one problem, no multi-start
+        legs = "the leg durations free" if mission.waypoint_legs == "free" else "the leg durations fixed"
+        say(f"compiling and solving the whole route ({legs})"
+            + (", searching the final time (one solve per T) ..." if mission.objective == "time" else " ..."))
     elif multistart.applies(mission):
         say(f"compiling and solving {mission.tuning.starts} starts (the ways around the obstacles and of giving "
             f"way) in one batch" + (", at every final time of a bisection" if mission.objective == "time" else "")

@@ -49,7 +49,7 @@ def assert_same_mission(a: Mission, b: Mission):
     assert a.obstacles == b.obstacles
     assert a.vehicle_distance == b.vehicle_distance
     assert a.formation == b.formation
-    assert a.waypoints == b.waypoints and a.waypoint_mode == b.waypoint_mode
+    assert a.waypoints == b.waypoints and a.waypoint_mode == b.waypoint_mode and a.waypoint_legs == b.waypoint_legs
     assert a.tuning == b.tuning
 
 
@@ -244,6 +244,8 @@ BAD = [
     ("formation-tolerance-zero", FORM + "tolerance = 0\n", ["formation.tolerance: expected a number > 0, got 0"]),
     ("waypoint-mode", ONE.replace("T = 30.0", 'T = 30.0\nwaypoint_mode = "stops"'),
      ["mission.waypoint_mode:", '"route" or "legs"']),
+    ("waypoint-legs", ONE.replace("T = 30.0", 'T = 30.0\nwaypoint_legs = "even"'),
+     ["mission.waypoint_legs:", '"free" or "fixed"']),
     ("route-follower-off-its-place", FORM.replace("[[0.0, 0.0], [0.0, 10.0]]", "[[0.0, 0.0], [0.0, 12.0]]") + WP,
      ["vehicles[2].start:", "2 m from its formation place", "formation.tolerance = 1 m"]),
     ("missing-current-kind", ONE + "[current]\namplitude = 1\n", ["current.kind: missing"]),
@@ -367,6 +369,9 @@ def test_waypoint_defaults_and_round_trip():
     m = loads_mission(FORM + "[[waypoints]]\nposition = [20.0, 0.0]\n", "example.toml")
     (w,) = m.waypoints
     assert (w.heading, w.radius, m.formation.tolerance, m.waypoint_mode) == (None, 1.0, 1.0, "route")
+    assert m.waypoint_legs == "free"
+    fixed = loads_mission(FORM.replace("T = 30.0", 'T = 30.0\nwaypoint_legs = "fixed"') + WP, "example.toml")
+    assert fixed.waypoint_legs == "fixed" and loads_mission(mission_to_toml(fixed)).waypoint_legs == "fixed"
     text = FORM + "tolerance = 0.5\n" + "[[waypoints]]\nposition = [20.0, 0.0]\nradius = 2.5\n" + WP
     m = loads_mission(text.replace("T = 30.0", 'T = 30.0\nwaypoint_mode = "legs"'), "example.toml")
     assert m.waypoints == (Waypoint((20.0, 0.0), None, 2.5), Waypoint((20.0, 0.0), 0.0, 1.0))

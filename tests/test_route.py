@@ -276,3 +276,152 @@ def test_example4_minimum_time_route_against_the_legs():
     assert res.T < legs.T  # no stop-and-turn at the corners
     Ts, ok = np.asarray(res.searched_T), np.asarray(res.searched_valid)
     assert not ok[Ts < res.T - 1e-9].any() and (~ok & (Ts >= res.T - 1.0)).any()  # a real bracket
+
+
+# -- free leg durations: the time warp -----------------------------------------------------------
+def test_time_warp_is_the_integral_of_its_rate_and_ends_at_T():
+    """φ and σ against the leg durations written out here: σ = a_j on leg j but its first step
+    (a ramp from a_{j−1}), normalised to φ(T) = T; φ against a numerical quadrature of σ."""
+    from scipy.integrate import quad
+    m = examples.example4("energy", N=40, T=80.0)
+    a = np.array([1.0, 2.0, 0.5, 1.5])  # a_0 = 1 fixed, a_1..a_3 the free leg rates
+    p = route.route_params(m, 80.0, rates=a[1:])
+    h, k = 2.0, route.passage_indices(m)  # k = (10, 20, 30, 40)
+    starts = np.concatenate([[0], k[:-1]])
+    raw = [(a[j - 1] + a[j]) / 2 * h + a[j] * (k[j] - starts[j] - 1) * h if j else a[0] * k[0] * h
+           for j in range(4)]  # each leg's duration before the normalisation
+    scale = 80.0 / sum(raw)
+    phi = lambda t: float(route.warp(t, p, 3)[0])
+    sigma = lambda t: float(route.warp(t, p, 3)[1])
+    assert phi(0.0) == 0.0 and phi(80.0) == pytest.approx(80.0, rel=1e-14)
+    np.testing.assert_allclose([phi(kj * h) for kj in k], scale * np.cumsum(raw), rtol=1e-13)
+    for j in range(4):  # inside leg j (past its ramp) σ is a_j, scaled
+        assert sigma((starts[j] + 1.5) * h) == pytest.approx(scale * a[j], rel=1e-13)
+    assert sigma((k[0] + 0.5) * h) == pytest.approx(scale * (a[0] + a[1]) / 2, rel=1e-13)  # mid-ramp
+    nodes = sorted({float(v) for v in np.asarray(p["warp_t"])})
+    for t in (3.3, 20.7, 41.0, 61.9, 79.0):
+        want = quad(sigma, 0.0, t, points=[n for n in nodes if n < t], limit=200)[0]
+        assert phi(t) == pytest.approx(want, rel=1e-10)
+    grid = np.asarray(route.physical_times(jnp.linspace(0.0, 80.0, 41), p, 3))
+    assert np.all(np.diff(grid) > 0)
+
+
+def test_unit_leg_rates_give_the_fixed_split_functions():
+    """With every leg rate 1 the warped problem's dynamics, running cost and constraints are the
+    fixed split's (at grid and RK stage times); at other rates they are σ f(x, u, φ(t)), the
+    physical step's cost (φ(t + h) − φ(t)) l and the fixed split's constraints."""
+    m = examples.example4("energy", N=40, T=80.0)
+    fixed = route.build_route(m.replace(waypoint_legs="fixed"), 80.0)
+    one = route.build_route(m, 80.0).replace(free=None)
+    warped = route.build_route(m, 80.0, rates=[2.0, 0.5, 1.5])
+    assert fixed.free is None and "leg_rate_1" not in fixed.params
+    assert [f[0] for f in warped.free] == ["leg_rate_1", "leg_rate_2", "leg_rate_3"]
+    rng = np.random.default_rng(7)
+    for t in (0.0, 1.0, 20.0, 21.0, 41.3, 79.0):
+        X = jnp.asarray(rng.normal(size=18) * 3.0)
+        U = jnp.asarray(rng.uniform(10.0, 40.0, size=6))
+        for fn in ("dynamics", "running_cost", "constraints"):
+            a = np.asarray(getattr(one, fn)(X, U, t, one.params))
+            b = np.asarray(getattr(fixed, fn)(X, U, t, fixed.params))
+            np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-14)
+        tp, rate = (float(v) for v in route.warp(t, warped.params, 3))
+        tp_next = float(route.warp(t + 2.0, warped.params, 3)[0])
+        np.testing.assert_allclose(warped.dynamics(X, U, t, warped.params),
+                                   rate * np.asarray(fixed.dynamics(X, U, tp, fixed.params)), rtol=1e-13)
+        assert float(warped.running_cost(X, U, t, warped.params)) == pytest.approx(
+            (tp_next - tp) / 2.0 * float(fixed.running_cost(X, U, tp, fixed.params)), rel=1e-13)
+        np.testing.assert_allclose(warped.constraints(X, U, t, warped.params),
+                                   fixed.constraints(X, U, t, fixed.params), rtol=1e-14)
+
+
+@pytest.fixture(scope="module")
+def leg_solves():
+    """The one-vehicle way-point mission (two legs of 30 steps): the fixed split, the warped problem
+    with its rate held at 1, the free-leg optimum, and the rate held at the optimum ± d and 1 ± d."""
+    from pronto_jax import solve
+    m = _one_vehicle_waypoints("route", 30)
+    T, d = 35.0, 3e-3
+    opts = route.build.options(m)
+    g = route.guess(m, T)
+    fixed = solve(route.build_route(m.replace(waypoint_legs="fixed"), T), g, options=opts)
+    held = lambda a, start: solve(route.build_route(m, T, rates=[a]).replace(free=None), start, options=opts)
+    free = solve(route.build_route(m, T), g, options=opts)
+    a = float(free.theta["leg_rate_1"])
+    return dict(m=m, d=d, fixed=fixed, one=held(1.0, g), free=free, a=a,
+                around=[held(a + e, (free.x, free.u)) for e in (-d, d)],
+                around_one=[held(1.0 + e, g) for e in (-d, d)])
+
+
+@pytest.mark.slow
+def test_unit_leg_rates_reproduce_the_fixed_split_optimum(leg_solves):
+    s = leg_solves
+    a, b = s["one"], s["fixed"]
+    assert bool(a.converged) and bool(b.converged)
+    np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-12 * float(jnp.max(jnp.abs(b.x))))
+    np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12 * float(jnp.max(jnp.abs(b.u))))
+    assert float(a.cost) == pytest.approx(float(b.cost), rel=1e-12)
+
+
+@pytest.mark.slow
+def test_free_leg_optimum_is_stationary_in_the_leg_rate(leg_solves):
+    """The free-leg optimum against re-solves at fixed rates: the barrier objective V(a) of the
+    fixed-rate problem (central differences at a* ± d) has the slope that cancels the bound
+    barrier's, −b'(a*) = ε (1/(a* − lo) − 1/(hi − a*)), where at a = 1 (the fixed split) it is
+    tens of times steeper; and the free optimum is no costlier than the fixed split."""
+    s = leg_solves
+    free, a, d = s["free"], s["a"], s["d"]
+    assert bool(free.converged) and all(bool(r.converged) for r in s["around"] + s["around_one"])
+    lo, hi = route.LEG_RATE_BOUNDS
+    eps = float(free.eps)
+    minus_b_slope = eps * (1.0 / (a - lo) - 1.0 / (hi - a))
+    fd = (float(s["around"][1].cost) - float(s["around"][0].cost)) / (2 * d)
+    fd_one = (float(s["around_one"][1].cost) - float(s["around_one"][0].cost)) / (2 * d)
+    assert abs(fd - minus_b_slope) <= 0.05 * abs(minus_b_slope), (fd, minus_b_slope)
+    assert abs(fd_one) > 20 * abs(minus_b_slope), fd_one
+    bound_barrier = -eps * (math.log((a - lo) / (hi - lo)) + math.log((hi - a) / (hi - lo)))
+    assert float(free.cost) - bound_barrier <= float(s["fixed"].cost) + 1e-12  # V(a*) ≤ V(1)
+    assert float(free.raw_cost) <= float(s["fixed"].raw_cost) + 1e-12
+    assert abs(a - 1.0) > 10 * d  # the split moved
+
+
+def physical_resimulation(res, rtol=1e-9):
+    """Re-simulate a one-vehicle route in physical time with the un-warped Medusa dynamics (scipy):
+    the plan's inputs and gains on each physical interval [t_k, t_{k+1}) of ``res.t``, about the
+    plan's states linearly interpolated in physical time.  Returns the states at ``res.t``."""
+    from scipy.integrate import solve_ivp
+    m = res.mission
+    st = route.build.structure_of(m)
+    f = jax.jit(route.build.functions(st)[0])
+    p = route.build.mission_params(m)
+    t, x, u = res.t, res.x[0], res.u[0]
+    K = np.asarray(res.solution.K)
+    lo, hi = m.vehicles[0].params.n_min, m.vehicles[0].params.n_max
+    out = [x[0]]
+    xk = x[0]
+    for k in range(len(t) - 1):
+        def rhs(tt, y, k=k):
+            s = (tt - t[k]) / (t[k + 1] - t[k])
+            ref = (1 - s) * x[k] + s * x[k + 1]
+            uu = np.clip(u[k] + K[k] @ (ref - y), lo, hi)
+            return np.asarray(f(jnp.asarray(y), jnp.asarray(uu), tt, p))
+        xk = solve_ivp(rhs, (t[k], t[k + 1]), xk, rtol=rtol, atol=1e-9).y[:, -1]
+        out.append(xk)
+    return np.asarray(out)
+
+
+@pytest.mark.slow
+def test_free_leg_route_passes_the_waypoint_in_physical_time(one_vehicle):
+    """The free-leg plan's grid and re-simulation report physical times (the passage moved off the
+    fixed split's 17.5 s), and a re-simulation written here in physical time with the un-warped
+    dynamics passes the way-point within its radius at the reported passage time."""
+    res = one_vehicle[0]
+    assert res.valid, res.message and res.mission.waypoint_legs == "free"
+    k = route.passage_indices(res.mission)[0]
+    assert res.waypoint_time_s[0] == pytest.approx(res.t[k], rel=1e-14)
+    assert abs(res.waypoint_time_s[0] - 17.5) > 0.05 and res.t[0] == 0.0 and res.t[-1] == pytest.approx(35.0)
+    np.testing.assert_allclose(res.resim_t[::4], res.t, rtol=1e-12)
+    assert res.summary()["waypoint_time_s"] == pytest.approx(list(res.waypoint_time_s))
+    xr = physical_resimulation(res)
+    assert np.linalg.norm(xr[k, :2] - (20.0, 3.0)) <= 1.0
+    assert np.abs(xr - res.x[0]).max() < 0.05  # tracks the plan (linear, not Hermite, reference)
+    assert np.linalg.norm(xr[-1, :2]) <= 0.5

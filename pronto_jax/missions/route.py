@@ -99,9 +99,10 @@ def _rate_nodes(p, n_passages):
 
 
 def _raw_warp(t, tau, v):
-    """``∫_0^t`` of the piecewise-linear rate with nodes ``(τ, v)`` (closed form, segment by segment)."""
+    """``∫_0^t`` of the piecewise-linear rate with nodes ``(τ, v)`` (closed form, segment by segment;
+    past ``T`` the last leg's rate goes on)."""
     lo, L = tau[:-1], tau[1:] - tau[:-1]
-    s = jnp.clip(t - lo, 0.0, L)
+    s = jnp.clip(t - lo, 0.0, L.at[-1].set(jnp.inf))
     slope = (v[1:] - v[:-1]) / jnp.where(L > 0, L, 1.0)
     return jnp.sum(s * (v[:-1] + 0.5 * slope * s))
 
