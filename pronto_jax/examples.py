@@ -80,7 +80,8 @@ def example4(objective: str = "time", T: float | None = None, N: int | None = No
     within 1 m of its place all the way (``Formation.tolerance``); D_v = 3 m.
 
     ``mode="route"`` (default): the whole square as one problem, every corner passed
-    within 1 m at a time fixed by the leg lengths, no heading imposed there; minimum time
+    within 1 m at a time the solver chooses (free leg durations; ``waypoint_legs="fixed"``
+    for fractions of T from the leg lengths), no heading imposed there; minimum time
     in ``T_bounds`` = (100, 220) s, or minimum energy at ``T`` (default 200 s), both for the
     whole route, on N = 400 steps.  ``mode="legs"``: the thesis's chain, each leg ending at
     its corner with the leg's heading, minimum time per leg in (24, 70) s or minimum energy

@@ -7,7 +7,8 @@ intermediate way-point but its passage: no heading (unless the way-point has one
 no speed, no pose of the followers, so the fleet turns through a corner instead of
 stopping at it.  On the grid ``t_k = k h``, ``h = T/N``:
 
-* passage: way-point ``j < J`` is reached at the grid index ``k_j = round(s_j N)``,
+* passage: way-point ``j < J`` is reached at the grid index ``k_j = round(s_j N)`` (at the
+  physical time the solver chooses with free legs, below),
   ``s_j`` the fraction of the leader's polyline (start, w_1, …, w_J) covered at w_j:
   ``1 − ‖p_l(t_{k_j}) − w_j‖² / r_j² ≥ 0`` (and ``(1 − cos(ψ_l − ψ_j)) / (1 − cos 10°) ≤ 1``
   where a heading is given), a constraint active only at that grid time (a mask on
@@ -28,8 +29,30 @@ at the shortest T swings and wiggles the followers' headings at every corner (a 
 formation turns each member by the leader's heading).  Minimum-energy routes leave them
 out.
 
-The passage fractions are fixed (from the leg lengths), not chosen by the solver; the
-minimum time is a search over ``T`` (:func:`solve_route`).  Radii and tolerances are
+Free leg durations (``Mission.waypoint_legs = "free"``, the default).  The grid and the
+passage indices stay as above, in *nominal* time; a time warp maps nominal time ``t``
+to physical time ``φ(t)``, ``φ' = σ(t) > 0``, with ``σ`` piecewise linear: ``a_j`` on
+leg ``j`` (nominal ``[t_{k_j}, t_{k_{j+1}}]``, ``k_0 = 0``) but in the leg's first grid step,
+where it ramps from ``a_{j−1}`` to ``a_j``, normalised so that ``φ(T) = T``
+(:func:`warp`).  ``a_0 = 1`` is fixed (the normalisation makes the common scale of the
+``a`` a null direction) and ``a_1 … a_J`` are free parameters of the Newton step
+(:mod:`pronto_jax.free`, ``Problem(free=…)``, bounds :data:`LEG_RATE_BOUNDS`): with
+``σ`` constant inside each leg but its ramp, the ``J`` rates are the ``J`` free leg
+durations (their sum is T), and no direction of ``a`` only reshapes time inside a leg
+(which the cost sees only through the discretisation error).  The kinks of ``σ`` are
+at grid times, so it is smooth inside every RK step.  The problem in nominal time is
+
+    dx/dt = σ(t) f(x, u, φ(t)),   h-step cost (φ(t_k + h) − φ(t_k)) l(x_k, u_k, φ(t_k)),
+    path constraints c(x, u, φ(t)) (the passage masks on the nominal t), terminal cost as above,
+
+the physical problem on the non-uniform grid ``φ(t_k)`` with the inputs held on each
+physical step.  All rates 1 is the fixed split (to rounding).  Results report physical
+times: ``MissionResult.t`` and ``resim_t`` are ``φ`` of the solver's grid and samples
+(``result.solution.t`` stays nominal), ``waypoint_time_s`` the passage times, energies
+are over the physical steps.  ``waypoint_legs = "fixed"`` leaves the warp out: the
+passage times are then fixed fractions of T (from the leg lengths).  ``T`` itself is
+not free: the minimum time is a search over ``T`` (:func:`solve_route`), each T's
+solve choosing its leg durations.  Radii and tolerances are
 shrunk by the tuning's ``plan_margin`` in the optimisation, so that the continuous
 re-simulation keeps them too.  The dynamics, running cost and the other constraints
 are those of :mod:`.build`.
