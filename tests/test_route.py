@@ -217,8 +217,10 @@ def test_one_vehicle_route_passes_the_waypoints_and_beats_the_legs(one_vehicle):
     # and ends at the goal
     assert np.linalg.norm(res.x[0, -1, :2]) <= 0.5
     assert abs(math.remainder(res.x[0, -1, 2] - math.pi, 2 * math.pi)) <= math.radians(10)
-    # same final time, same grid spacing: nothing imposed at the way-point but its passage is cheaper
-    assert abs(res.T - legs.T) < 1e-9 and abs((res.t[1] - res.t[0]) - (legs.legs[0].t[1] - legs.legs[0].t[0])) < 1e-12
+    # same final time, same (nominal) grid spacing: nothing imposed at the way-point but its passage is
+    # cheaper (the free legs then move the passage time: res.t is physical, res.solution.t nominal)
+    t_nom = np.asarray(res.solution.t)
+    assert abs(res.T - legs.T) < 1e-9 and abs((t_nom[1] - t_nom[0]) - (legs.legs[0].t[1] - legs.legs[0].t[0])) < 1e-12
     assert res.total_energy_wh < legs.total_energy_wh
     s = res.summary()
     assert s["waypoint_mode"] == "route" and s["waypoint_error_m"] == pytest.approx(list(res.waypoint_error_m))
