@@ -316,8 +316,9 @@ def test_unit_leg_rates_give_the_fixed_split_functions():
     fixed = route.build_route(m.replace(waypoint_legs="fixed"), 80.0)
     one = route.build_route(m, 80.0).replace(free=None)
     warped = route.build_route(m, 80.0, rates=[2.0, 0.5, 1.5])
-    assert fixed.free is None and "leg_rate_1" not in fixed.params
-    assert [f[0] for f in warped.free] == ["leg_rate_1", "leg_rate_2", "leg_rate_3"]
+    assert fixed.free is None and "leg_log_rate_1" not in fixed.params
+    assert [f[0] for f in warped.free] == ["leg_log_rate_1", "leg_log_rate_2", "leg_log_rate_3"]
+    np.testing.assert_allclose(route.leg_rates(warped.params), [2.0, 0.5, 1.5], rtol=1e-15)
     rng = np.random.default_rng(7)
     for t in (0.0, 1.0, 20.0, 21.0, 41.3, 79.0):
         X = jnp.asarray(rng.normal(size=18) * 3.0)
@@ -339,19 +340,20 @@ def test_unit_leg_rates_give_the_fixed_split_functions():
 @pytest.fixture(scope="module")
 def leg_solves():
     """The one-vehicle way-point mission (two legs of 30 steps): the fixed split, the warped problem
-    with its rate held at 1, the free-leg optimum, and the rate held at the optimum ± d and 1 ± d."""
+    with its rate held at 1, the free-leg optimum, and the log rate held at the optimum's ± d and ± d."""
     from pronto_jax import solve
     m = _one_vehicle_waypoints("route", 30)
     T, d = 35.0, 3e-3
     opts = route.build.options(m)
     g = route.guess(m, T)
     fixed = solve(route.build_route(m.replace(waypoint_legs="fixed"), T), g, options=opts)
-    held = lambda a, start: solve(route.build_route(m, T, rates=[a]).replace(free=None), start, options=opts)
+    held = lambda th, start: solve(route.build_route(m, T, rates=[math.exp(th)]).replace(free=None), start,
+                                   options=opts)
     free = solve(route.build_route(m, T), g, options=opts)
-    a = float(free.theta["leg_rate_1"])
-    return dict(m=m, d=d, fixed=fixed, one=held(1.0, g), free=free, a=a,
-                around=[held(a + e, (free.x, free.u)) for e in (-d, d)],
-                around_one=[held(1.0 + e, g) for e in (-d, d)])
+    th = float(free.theta["leg_log_rate_1"])
+    return dict(m=m, d=d, fixed=fixed, one=held(0.0, g), free=free, th=th,
+                around=[held(th + e, (free.x, free.u)) for e in (-d, d)],
+                around_one=[held(e, g) for e in (-d, d)])
 
 
 @pytest.mark.slow
@@ -366,24 +368,24 @@ def test_unit_leg_rates_reproduce_the_fixed_split_optimum(leg_solves):
 
 @pytest.mark.slow
 def test_free_leg_optimum_is_stationary_in_the_leg_rate(leg_solves):
-    """The free-leg optimum against re-solves at fixed rates: the barrier objective V(a) of the
-    fixed-rate problem (central differences at a* ± d) has the slope that cancels the bound
-    barrier's, −b'(a*) = ε (1/(a* − lo) − 1/(hi − a*)), where at a = 1 (the fixed split) it is
-    tens of times steeper; and the free optimum is no costlier than the fixed split."""
+    """The free-leg optimum against re-solves at fixed rates: the barrier objective V(θ) of the
+    fixed-rate problem (θ = log a, central differences at θ* ± d) has the slope that cancels the
+    bound barrier's, −b'(θ*) = ε (1/(θ* − lo) − 1/(hi − θ*)), where at θ = 0 (the fixed split) it
+    is tens of times steeper; and the free optimum is no costlier than the fixed split."""
     s = leg_solves
-    free, a, d = s["free"], s["a"], s["d"]
+    free, a, d = s["free"], s["th"], s["d"]
     assert bool(free.converged) and all(bool(r.converged) for r in s["around"] + s["around_one"])
-    lo, hi = route.LEG_RATE_BOUNDS
+    lo, hi = route.LOG_RATE_BOUNDS
     eps = float(free.eps)
     minus_b_slope = eps * (1.0 / (a - lo) - 1.0 / (hi - a))
     fd = (float(s["around"][1].cost) - float(s["around"][0].cost)) / (2 * d)
     fd_one = (float(s["around_one"][1].cost) - float(s["around_one"][0].cost)) / (2 * d)
-    assert abs(fd - minus_b_slope) <= 0.05 * abs(minus_b_slope), (fd, minus_b_slope)
+    assert abs(fd - minus_b_slope) <= 1e-2 * abs(fd_one), (fd, minus_b_slope, fd_one)
     assert abs(fd_one) > 20 * abs(minus_b_slope), fd_one
     bound_barrier = -eps * (math.log((a - lo) / (hi - lo)) + math.log((hi - a) / (hi - lo)))
-    assert float(free.cost) - bound_barrier <= float(s["fixed"].cost) + 1e-12  # V(a*) ≤ V(1)
+    assert float(free.cost) - bound_barrier <= float(s["fixed"].cost) + 1e-12  # V(θ*) ≤ V(0)
     assert float(free.raw_cost) <= float(s["fixed"].raw_cost) + 1e-12
-    assert abs(a - 1.0) > 10 * d  # the split moved
+    assert abs(a) > 10 * d  # the split moved
 
 
 def physical_resimulation(res, rtol=1e-9):

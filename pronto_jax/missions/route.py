@@ -35,8 +35,10 @@ to physical time ``φ(t)``, ``φ' = σ(t) > 0``, with ``σ`` piecewise linear: `
 leg ``j`` (nominal ``[t_{k_j}, t_{k_{j+1}}]``, ``k_0 = 0``) but in the leg's first grid step,
 where it ramps from ``a_{j−1}`` to ``a_j``, normalised so that ``φ(T) = T``
 (:func:`warp`).  ``a_0 = 1`` is fixed (the normalisation makes the common scale of the
-``a`` a null direction) and ``a_1 … a_J`` are free parameters of the Newton step
-(:mod:`pronto_jax.free`, ``Problem(free=…)``, bounds :data:`LEG_RATE_BOUNDS`): with
+``a`` a null direction) and ``log a_1 … log a_J`` are free parameters of the Newton step
+(:mod:`pronto_jax.free`, ``Problem(free=…)``, bounds :data:`LOG_RATE_BOUNDS`, symmetric
+about 0 so that the log barrier of the bounds is smallest at the fixed split and cannot
+make the free optimum costlier than it): with
 ``σ`` constant inside each leg but its ramp, the ``J`` rates are the ``J`` free leg
 durations (their sum is T), and no direction of ``a`` only reshapes time inside a leg
 (which the cost sees only through the discretisation error).  The kinks of ``σ`` are
@@ -104,20 +106,27 @@ def structure_of(mission: Mission) -> RouteStructure:
 
 
 # -- the time warp: free leg durations on a fixed grid ---------------------------------------
-#: Bounds of each leg's rate ``a_j`` (``j ≥ 1``) relative to the first leg's ``a_0 = 1``: a leg
-#: at most 4 times as long or as short per unit of nominal time as the first.
-LEG_RATE_BOUNDS = (0.25, 4.0)
+#: Bounds of each leg's log rate ``log a_j`` (``j ≥ 1``), the first leg's ``a_0 = 1``: a leg at
+#: most 4 times as long or as short per unit of nominal time as the first.  Symmetric about 0
+#: (the fixed split), where the log barrier of the bounds is smallest.
+LOG_RATE_BOUNDS = (-math.log(4.0), math.log(4.0))
 
 
 def leg_rate_names(n_passages: int) -> tuple:
-    """The params keys of the free leg rates ``a_1 … a_J`` (``a_0 = 1`` is fixed)."""
-    return tuple(f"leg_rate_{j}" for j in range(1, n_passages + 1))
+    """The params keys of the free log leg rates ``log a_1 … log a_J`` (``a_0 = 1`` is fixed)."""
+    return tuple(f"leg_log_rate_{j}" for j in range(1, n_passages + 1))
+
+
+def leg_rates(values) -> np.ndarray:
+    """The leg rates ``a_1 … a_J`` of a solution's ``theta`` (or params): ``exp`` of the log rates."""
+    names = sorted((k for k in values if k.startswith("leg_log_rate_")), key=lambda k: int(k.rsplit("_", 1)[1]))
+    return np.exp(np.array([float(values[k]) for k in names]))
 
 
 def _rate_nodes(p, n_passages):
     """The rate's nodes ``(τ (2L,), v (2L,))``, ``L = n_passages + 1`` legs (unnormalised)."""
-    a = jnp.stack([jnp.ones((), jnp.float64)] + [jnp.asarray(p[nm], jnp.float64)
-                                                   for nm in leg_rate_names(n_passages)])
+    a = jnp.exp(jnp.stack([jnp.zeros((), jnp.float64)] + [jnp.asarray(p[nm], jnp.float64)
+                                                            for nm in leg_rate_names(n_passages)]))
     return p["warp_t"], jnp.repeat(a, 2)
 
 
@@ -264,7 +273,8 @@ def route_params(mission: Mission, T: float, *, objective: Optional[str] = None,
     ``smooth``: whether the running cost has the yaw-rate and heading-alignment terms
     (the tuning's ``time_yaw_rate_weight``, ``time_alignment_weight``; their weights are
     0 otherwise); default: for the ``"time"`` objective.  ``rates``: the leg rates
-    ``a_1 … a_J`` of the time warp (free legs; default all 1, the fixed split).
+    ``a_1 … a_J > 0`` of the time warp (free legs; default all 1, the fixed split; the
+    params hold their logarithms).
     """
     T = check_number("T", T, positive=True)
     tun = mission.tuning
@@ -295,10 +305,10 @@ def route_params(mission: Mission, T: float, *, objective: Optional[str] = None,
         tk = k[:-1] * h
         p["warp_t"] = f64(np.concatenate([[0.0], np.stack([tk, tk + h], axis=1).reshape(-1), [T]]))
         rates = np.ones(J) if rates is None else np.asarray(rates, dtype=float).reshape(-1)
-        if rates.shape != (J,):
-            raise ValueError(f"rates: expected {J} leg rates, got {rates.shape[0]}")
+        if rates.shape != (J,) or not np.all(np.isfinite(rates) & (rates > 0)):
+            raise ValueError(f"rates: expected {J} leg rates > 0, got {rates.tolist()}")
         for nm, a in zip(leg_rate_names(J), rates):
-            p[nm] = f64(a)
+            p[nm] = f64(math.log(a))
     return p
 
 
@@ -319,17 +329,17 @@ def route_goals(mission: Mission) -> np.ndarray:
 def build_route(mission: Mission, T: float, *, objective: Optional[str] = None,
                 smooth: Optional[bool] = None, rates=None) -> Problem:
     """The PRONTO problem of the whole route at final time ``T`` (``smooth``, ``rates``:
-    :func:`route_params`); with free legs (``mission.waypoint_legs``) the leg rates are
-    free parameters in :data:`LEG_RATE_BOUNDS` (``rates`` their start)."""
+    :func:`route_params`); with free legs (``mission.waypoint_legs``) the log leg rates are
+    free parameters in :data:`LOG_RATE_BOUNDS` (``rates`` their start)."""
     if not mission.waypoints:
         raise ValueError("waypoints: a route needs at least one way-point")
     st = structure_of(mission)
     f, l, m, c, hockey = functions(st)
     V = mission.n_vehicles
     params = route_params(mission, T, objective=objective, smooth=smooth, rates=rates)
-    legs = {nm: LEG_RATE_BOUNDS for nm in leg_rate_names(st.n_passages)} if st.warp else None
+    legs = {nm: LOG_RATE_BOUNDS for nm in leg_rate_names(st.n_passages)} if st.warp else None
     if legs:
-        lo, hi = LEG_RATE_BOUNDS
+        lo, hi = LOG_RATE_BOUNDS
         for nm in legs:  # a start on or past a bound (e.g. a previous optimum) moved inside
             params[nm] = jnp.clip(params[nm], lo + 1e-3 * (hi - lo), hi - 1e-3 * (hi - lo))
     return Problem(f, l, m, build.initial_state(mission), T, mission.N, params,
@@ -677,7 +687,7 @@ def _smooth(mission, T, out, clock):
     if not bool(out[2]["valid"]) or (tun.time_yaw_rate_weight == 0.0 and tun.time_alignment_weight == 0.0):
         return out, 0, ""
     sol = out[0]
-    rates = [sol.theta[nm] for nm in leg_rate_names(len(mission.waypoints) - 1)] if sol.theta else None
+    rates = leg_rates(sol.theta) if sol.theta else None
     new = _run_one(mission, T, "time", search=False, clock=clock, smooth=True, start=(sol.x, sol.u), rates=rates)
     if bool(new[2]["valid"]):
         return new, 1, ""
