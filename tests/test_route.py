@@ -384,7 +384,9 @@ def test_free_leg_optimum_is_stationary_in_the_leg_rate(leg_solves):
     assert abs(fd_one) > 20 * abs(minus_b_slope), fd_one
     bound_barrier = -eps * (math.log((a - lo) / (hi - lo)) + math.log((hi - a) / (hi - lo)))
     assert float(free.cost) - bound_barrier <= float(s["fixed"].cost) + 1e-12  # V(θ*) ≤ V(0)
-    assert float(free.raw_cost) <= float(s["fixed"].raw_cost) + 1e-12
+    # the cost without the barriers may trade a little for a passage further inside the radius
+    # (the barrier of the passage constraint): no more than O(ε) of it
+    assert float(free.raw_cost) <= float(s["fixed"].raw_cost) + eps * 1e-2
     assert abs(a) > 10 * d  # the split moved
 
 
