@@ -35,13 +35,14 @@ to physical time ``φ(t)``, ``φ' = σ(t) > 0``, with ``σ`` piecewise linear: `
 leg ``j`` (nominal ``[t_{k_j}, t_{k_{j+1}}]``, ``k_0 = 0``) but in the leg's first grid step,
 where it ramps from ``a_{j−1}`` to ``a_j``, normalised so that ``φ(T) = T``
 (:func:`warp`).  ``a_0 = 1`` is fixed (the normalisation makes the common scale of the
-``a`` a null direction) and ``log a_1 … log a_J`` are free parameters of the Newton step
+``a`` a null direction) and ``log a_1 … log a_{J−1}`` are free parameters of the Newton step
 (:mod:`pronto_jax.free`, ``Problem(free=…)``, bounds :data:`LOG_RATE_BOUNDS`, symmetric
 about 0 so that the log barrier of the bounds is smallest at the fixed split and cannot
-make the free optimum costlier than it): with
-``σ`` constant inside each leg but its ramp, the ``J`` rates are the ``J`` free leg
-durations (their sum is T), and no direction of ``a`` only reshapes time inside a leg
-(which the cost sees only through the discretisation error).  The kinks of ``σ`` are
+make the free optimum costlier than it).  With ``σ`` constant inside each leg but its
+ramp, the ``J − 1`` rates set the ``J`` leg durations (which add up to T) one to one,
+and no direction of ``a`` only reshapes time inside a leg (which the cost would see
+only through the discretisation error: a near-null direction of the θ Hessian, as
+node values of ``σ`` at the passages alone would leave).  The kinks of ``σ`` are
 at grid times, so it is smooth inside every RK step.  The problem in nominal time is
 
     dx/dt = σ(t) f(x, u, φ(t)),   h-step cost (φ(t_k + h) − φ(t_k)) l(x_k, u_k, φ(t_k)),
