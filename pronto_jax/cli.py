@@ -337,7 +337,9 @@ def _report(say, result):
             f"(re-simulated {float(result.formation_error(resim=True).max()):.3f} m; "
             f"tolerance {result.mission.formation.tolerance:g} m)")
     if result.waypoint_error_m is not None:
-        say("way-points passed at " + ", ".join(f"{d:.2f}" for d in result.waypoint_error_m) + " m")
+        say("way-points passed at " + ", ".join(f"{d:.2f}" for d in result.waypoint_error_m) + " m"
+            + ("" if result.waypoint_time_s is None else
+               ", at t = " + ", ".join(f"{t:.2f}" for t in result.waypoint_time_s) + " s"))
     say(result.message)
 
 
