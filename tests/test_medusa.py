@@ -382,6 +382,7 @@ def _core_solver():
 PJ = _core_solver()
 
 
+@pytest.mark.slow  # the default suite's cold compile time (issue 13); the mission fixtures solve Medusa plans
 @pytest.mark.skipif(PJ is None, reason="pronto_jax.solve is not available yet")
 def test_min_energy_short_transit_through_solver():
     goal = jnp.array([10.0, 0.0, 0.0])  # (x, y, psi)

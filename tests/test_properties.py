@@ -346,6 +346,7 @@ HOLD_LAW_CASE = Mission(vehicles=(Vehicle((0.0, 28.255, 0.8494), (13.682, 0.0, -
                         obstacles=(Obstacle((3.2457, 22.8507), 0.5659, 0.0169),), name="hold-law")
 
 
+@pytest.mark.slow  # the default suite's cold compile time (issue 13); CI runs it
 @SMALL_MISSION
 def test_hold_law_case_is_valid_under_the_verified_law():
     res = check_mission(HOLD_LAW_CASE, math.dist(HOLD_LAW_CASE.vehicles[0].start[:2],

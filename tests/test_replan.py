@@ -186,6 +186,7 @@ def test_learns_a_current_error():
     assert s["open_loop_terminal_position_error_m"] > 3 * s["terminal_position_error_m"]
 
 
+@pytest.mark.slow  # the default suite's cold compile time (issue 13); CI runs it
 def test_cli_replan(tmp_path, capsys):
     plan = tmp_path / "small.toml"
     plan.write_text(SMALL_TOML)

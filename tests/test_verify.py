@@ -201,6 +201,7 @@ def test_no_constraints_gives_inf(plans):
 # -- batches ------------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # the default suite's cold compile time (issue 13); CI runs it
 def test_vmap_solve_and_check_equals_unbatched(plans):
     base = drag_problem(50)
     Ts = jnp.array([3.0, 4.0, 5.0])
