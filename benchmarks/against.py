@@ -4,7 +4,8 @@ The commit's ``pronto_jax`` is exported with ``git archive`` into a temporary fo
 side is timed in fresh Python processes, alternated (this tree, REV, this tree, REV, ...), so
 that both see the same machine load.  A process solves the fixed-final-time energy missions
 of Examples 1-3 at their scenario grids with the API both sides have (``examples``,
-``missions.build.build_problem / guess / options``, ``pronto_jax.solve``) and reports, per
+``missions.build.build_problem / guess / options``, ``pronto_jax.solve``), each with its own
+default coarse-to-fine start (``build.coarse_factor`` where the side has it), and reports, per
 mission: tracing and lowering, XLA's compile (persistent caches off: a cold compile), the
 warm solve (median of the repeats, wall and CPU time), the iterations, the cost and the
 final state.  The table gives both sides and their ratio (REV ÷ this tree: above 1, this tree
@@ -39,6 +40,8 @@ out = {}
 for label, fname, kw in cases:
     mis = getattr(examples, fname)(**kw)
     prob, guess, opts = build.build_problem(mis), build.guess(mis, mis.T), build.options(mis)
+    kc = build.coarse_factor(mis) if hasattr(build, "coarse_factor") else 1  # each side's own default
+    opts = opts.replace(coarse=kc)
     fn = jax.jit(lambda p, g: pj.solve(p, g, options=opts))
     t0 = time.perf_counter(); low = fn.lower(prob, guess)
     t1 = time.perf_counter(); exe = low.compile(); t2 = time.perf_counter()
@@ -48,8 +51,13 @@ for label, fname, kw in cases:
         a, b = time.perf_counter(), time.process_time()
         sol = jax.block_until_ready(exe(prob, guess))
         wall.append(time.perf_counter() - a); cpu.append(time.process_time() - b)
-    out[label] = dict(trace_s=t1 - t0, compile_s=t2 - t1, warm_s=statistics.median(wall),
-                      warm_cpu_s=statistics.median(cpu), iterations=int(sol.iterations), cost=float(sol.cost),
+    it = int(sol.iterations)
+    if kc > 1:  # the coarse solve's iterations too
+        from pronto_jax import solver
+        pc, gc = solver.coarse_problem(prob, guess, kc)
+        it += int(pj.solve(pc, gc, options=solver.coarse_options(opts)).iterations)
+    out[label] = dict(trace_s=t1 - t0, compile_s=t2 - t1, warm_s=statistics.median(wall), coarse=kc,
+                      warm_cpu_s=statistics.median(cpu), iterations=it, cost=float(sol.cost),
                       status=str(sol.status_name), x_end=np.asarray(sol.x[-1]).tolist())
 print("RESULT " + json.dumps(out))
 """
