@@ -546,17 +546,33 @@ def coarse_options(options: Options) -> Options:
     return options.replace(coarse=1, polish_tol=None)
 
 
-def refine(problem: Problem, coarse: Solution, *, options: Optional[Options] = None) -> Solution:
+def refine(problem: Problem, coarse: Solution, guess=None, *, options: Optional[Options] = None) -> Solution:
     """The full-grid solve of ``Options.coarse`` from a coarse solution of :func:`coarse_problem`:
     its states interpolated, its inputs held, starting at the last barrier stage if it
-    converged (and from its θ for free parameters).  ``options.coarse`` is ignored."""
+    converged (and from its θ for free parameters).  ``guess``: the full grid's own guess, a
+    pair ``(x, u)`` or a Solution, started from instead (at the first stage) when the coarse
+    solve did not converge.  ``options.coarse`` is ignored."""
     options = Options() if options is None else options
     c = problem.N // coarse.u.shape[0]
     if c * coarse.u.shape[0] != problem.N:
         raise ValueError(f"coarse: expected a solution on a grid that divides N = {problem.N}, got "
                          f"{coarse.u.shape[0]} steps")
-    alpha, mu, data, cfg = _prepare(problem, _interpolate(coarse, c), options.replace(coarse=1))
+    start = _interpolate(coarse, c)
+    if guess is not None:
+        if isinstance(guess, Solution):
+            guess = (guess.x, guess.u)
+        if not isinstance(guess, (tuple, list)):
+            raise ValueError("guess: expected a pair (x (N+1, n), u (N, m)) or a Solution for refine")
+        gx, gu, _, _ = _parse_guess(problem, tuple(guess))
+        start = _fallback(coarse, start, (gx, gu))
+    alpha, mu, data, cfg = _prepare(problem, start, options.replace(coarse=1))
     return _pronto(problem, alpha, mu, _from_coarse(problem, data, cfg, coarse), cfg)
+
+
+def _fallback(coarse: Solution, start, guess):
+    """``start`` where the coarse solve converged, else ``guess`` (both ``(x, u)`` on the full grid)."""
+    ok = coarse.converged
+    return tuple(jnp.where(ok, a, jnp.asarray(b, dtype=a.dtype)) for a, b in zip(start, guess))
 
 
 def coarsen_guess(x, u, c: int):
@@ -587,9 +603,13 @@ def _coarse_start(problem: Problem, alpha, mu, data, cfg: _Config, c: int):
 
     Returns the full grid's start ``(alpha, mu, data)``: the coarse solution's
     states interpolated linearly, its inputs held over each coarse step, and the
-    first barrier stage set to the last one if the coarse solve converged.
+    first barrier stage set to the last one if the coarse solve converged; if it did
+    not, a guess curve ``(x, u)`` is kept as the start (an inputs guess is not: its
+    rollout is not known here, so the coarse iterate is interpolated).
     """
     alpha_c, mu_c = coarsen_guess(alpha, mu, c)
     coarse = _pronto(problem.replace(N=problem.N // c), alpha_c, mu_c, data, cfg._replace(polish=False))
-    alpha, mu = _interpolate(coarse, c)
-    return alpha, mu, _from_coarse(problem, data, cfg, coarse)
+    start = _interpolate(coarse, c)
+    if cfg.from_curve:  # a coarse solve that did not converge: the full grid from the guess curve
+        start = _fallback(coarse, start, (alpha, mu))
+    return (*start, _from_coarse(problem, data, cfg, coarse))

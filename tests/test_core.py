@@ -345,6 +345,15 @@ def test_coarse_start_reaches_the_full_grid_optimum(constrained):
     assert float(split.cost) == pytest.approx(float(fine.cost), rel=1e-12)
     with pytest.raises(ValueError, match="coarse"):
         core.coarse_problem(prob, guess, 7)
+    # a coarse solve that did not converge: the full grid starts from its own guess curve instead
+    pair = (jnp.asarray(plain.x), guess)
+    pc, gc = core.coarse_problem(prob, pair, 5)
+    bad = pj.solve(pc, gc, options=core.coarse_options(opts).replace(max_iter=1))
+    assert not bool(bad.converged)
+    again = core.refine(prob, bad, pair, options=opts)
+    direct = pj.solve(prob, pair, options=opts.replace(coarse=1))
+    np.testing.assert_allclose(np.asarray(again.u), np.asarray(direct.u), rtol=0, atol=1e-12)
+    assert int(again.iterations) == int(direct.iterations)
 
 
 @pytest.mark.parametrize("coarse", [3, 200, 0, 2.0, True])

@@ -148,6 +148,9 @@ def test_coarse_factor_is_the_largest_that_leaves_80_steps():
     assert build.coarse_factor(with_coarse(500, 1)) == 1  # off
     assert [build.coarse_factor(with_coarse(N, 5)) for N in (500, 400, 240, 160, 150, 97)] == [5, 5, 3, 2, 1, 1]
     assert build.coarse_factor(with_coarse(500, 4)) == 4
+    # given T, the coarse step stays within half the RK4 limit of build.check_step (about 1.4 s here)
+    assert build.coarse_factor(with_coarse(500, 5), T=33.0) == 5
+    assert build.coarse_factor(with_coarse(200, 5)) == 2 and build.coarse_factor(with_coarse(200, 5), T=200.0) == 1
     with pytest.raises(ValueError, match="tuning coarse"):
         with_coarse(500, 0)
 

@@ -357,9 +357,12 @@ def options(mission: Mission, *, search: bool = False) -> Options:
 COARSE_MIN_STEPS = 80
 
 
-def coarse_factor(mission: Mission, N: Optional[int] = None) -> int:
+def coarse_factor(mission: Mission, N: Optional[int] = None, *, T: Optional[float] = None, x0=None,
+                  goals=None) -> int:
     """The coarse-to-fine factor of a fixed-T plan of ``mission`` (``N``: default the mission's):
-    the largest ``k <= tuning.coarse`` dividing ``N`` with ``N / k >= COARSE_MIN_STEPS``, else 1.
+    the largest ``k <= tuning.coarse`` dividing ``N`` with ``N / k >= COARSE_MIN_STEPS`` and,
+    given ``T`` (and the plan's ``x0``, ``goals``), a coarse step ``k T / N`` within half the
+    RK4 stability limit of :func:`check_step` (as the full grid's advice asks); else 1.
 
     The coarse solve (N/k steps) and a few full-grid iterations at the last barrier stage
     reach the full grid's optimum (to the solver's tolerance) in less time once compiled; a
@@ -367,7 +370,11 @@ def coarse_factor(mission: Mission, N: Optional[int] = None) -> int:
     """
     N = mission.N if N is None else int(N)
     top = int(mission.tuning.coarse)
-    return max([k for k in range(2, top + 1) if N % k == 0 and N // k >= COARSE_MIN_STEPS] or [1])
+    ks = [k for k in range(2, top + 1) if N % k == 0 and N // k >= COARSE_MIN_STEPS]
+    if ks and T is not None:
+        h_max = check_step(mission, float(T), x0=x0, goals=goals)
+        ks = [k for k in ks if k * float(T) / N <= 0.5 * h_max]
+    return max(ks or [1])
 
 
 # -- initial guesses ---------------------------------------------------------------------------

@@ -355,11 +355,12 @@ def _solve_program(problem, guess, *, options):
 
 
 @functools.partial(jax.jit, static_argnames=("options",))
-def _refine_program(problem, coarse, *, options):
-    """The full-grid solve from a coarse one (:func:`pronto_jax.solver.refine`): the second of
-    the three programs of a single plan with a coarse-to-fine start (:func:`single_program`)."""
+def _refine_program(problem, coarse, guess, *, options):
+    """The full-grid solve from a coarse one (:func:`pronto_jax.solver.refine`; from ``guess`` if
+    the coarse one failed): the second of the three programs of a single plan with a
+    coarse-to-fine start (:func:`single_program`)."""
     TRACE_COUNT["single"] += 1
-    return solver.refine(problem, coarse, options=options)
+    return solver.refine(problem, coarse, guess, options=options)
 
 
 @functools.partial(jax.jit, static_argnames=("structure",))
@@ -414,13 +415,13 @@ def single_program(mission: Mission, T: float, *, x0=None, goals=None, guess=Non
     prob = build.build_problem(mission, T, x0=x0, objective=objective, goals=goals)
     g = build.guess(mission, T, x0=x0, goals=goals) if guess is None else guess
     opts = build.options(mission, search=search)
-    c = 1 if search else build.coarse_factor(mission)
+    c = 1 if search or not isinstance(g, tuple) else build.coarse_factor(mission, T=T, x0=x0, goals=goals)
     check = (_check_program, (prob, None), dict(structure=st))
     if c == 1:
         return [(_solve_program, (prob, g), dict(options=opts)), check]
     pc, gc = solver.coarse_problem(prob, g, c)
     return [(_solve_program, (pc, gc), dict(options=solver.coarse_options(opts))),
-            (_refine_program, (prob, None), dict(options=opts)), check]
+            (_refine_program, (prob, None, g), dict(options=opts)), check]
 
 
 def prepare_single(programs):
@@ -432,7 +433,7 @@ def prepare_single(programs):
     pending, prev = [], None
     for fn, args, static in programs:
         if prev is not None:
-            args = (args[0], prev.out_info)
+            args = (args[0], prev.out_info, *args[2:])
         prev = exec_cache.start(fn, args, static)
         pending.append(prev)
     exes = [p.result()[0] for p in pending]
@@ -447,9 +448,9 @@ def _run_single(programs):
     t1 = time.perf_counter()
     sol = exes[0](*args0)
     coarse_it = 0
-    for exe in exes[1:-1]:  # the full-grid solve from the coarse one
+    for exe, (_, args, _) in zip(exes[1:-1], programs[1:-1]):  # the full-grid solve from the coarse one
         coarse_it += sol.iterations
-        sol = exe(prob, sol)
+        sol = exe(prob, sol, *args[2:])
     resim, mt = exes[-1](prob, sol)
     jax.block_until_ready(mt)
     if len(exes) > 2:

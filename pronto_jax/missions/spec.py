@@ -266,8 +266,9 @@ class Tuning:
     factor of a single fixed-T plan (``Options.coarse``,
     :func:`pronto_jax.missions.build.coarse_factor`; 1 turns it off): the plan is first
     solved on every k-th grid point, k the largest factor of N up to ``coarse`` that leaves
-    at least 80 coarse steps, and the full grid starts from that optimum at the last
-    barrier stage.  Each solve is faster once compiled, for one more program to compile
+    at least 80 coarse steps with a step within half the RK4 stability limit, and the full
+    grid starts from that optimum at the last barrier stage (from its own guess if the
+    coarse solve did not converge).  Each solve is faster once compiled, for one more program to compile
     and load (BENCHMARKS.md, "Coarse-to-fine plans"); the optimum is the full grid's, to the
     solver's tolerance.  Grids too short for it (N < 160), minimum-time searches and
     multi-starts (which have their own coarse grid) solve on the full grid from the start.
