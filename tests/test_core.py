@@ -345,6 +345,8 @@ def test_coarse_start_reaches_the_full_grid_optimum(constrained):
     assert float(split.cost) == pytest.approx(float(fine.cost), rel=1e-12)
     with pytest.raises(ValueError, match="coarse"):
         core.coarse_problem(prob, guess, 7)
+    if not constrained:  # the default suite's compile time (issue 13): the fallback in the slow case
+        return
     # a coarse solve that did not converge: the full grid starts from its own guess curve instead
     pair = (jnp.asarray(plain.x), guess)
     pc, gc = core.coarse_problem(prob, pair, 5)
