@@ -9,7 +9,8 @@ default coarse-to-fine start (``build.coarse_factor`` where the side has it), an
 mission: tracing and lowering, XLA's compile (persistent caches off: a cold compile), the
 warm solve (median of the repeats, wall and CPU time), the iterations, the cost and the
 final state.  The table gives both sides and their ratio (REV ÷ this tree: above 1, this tree
-is faster), and whether the optima agree.
+is faster), and whether the optima agree (cost to 1e-9 relative, final state to 1e-4: two solves
+stopped at the default tolerance by different paths agree that far).
 """
 from __future__ import annotations
 
@@ -117,8 +118,12 @@ def compare(rev: str, *, rounds: int = 2, repeats: int = 5, log=print) -> dict:
             row[side].update(iterations=rs[-1]["iterations"], cost=rs[-1]["cost"], status=rs[-1]["status"],
                              x_end=rs[-1]["x_end"])
         a, b = row["this"], row["rev"]
-        row["same_optimum"] = bool(abs(a["cost"] - b["cost"]) <= 1e-9 * max(1.0, abs(b["cost"])) and
-                                   max(abs(p - q) for p, q in zip(a["x_end"], b["x_end"])) <= 1e-6)
+        # Two solves of one problem that stop at the default tolerance (Newton decrement 1e-9) by
+        # different paths (e.g. with and without the coarse start) agree to about 1e-9 in the cost
+        # and 1e-5 in the trajectory: the same optimum within the solver's tolerance.
+        row["x_end_diff"] = max(abs(p - q) for p, q in zip(a["x_end"], b["x_end"]))
+        row["same_optimum"] = bool(abs(a["cost"] - b["cost"]) <= 1e-9 * max(1.0, abs(b["cost"]))
+                                   and row["x_end_diff"] <= 1e-4)
         rows.append(row)
     return dict(rev=rev, sha=sha, rounds=rounds, repeats=repeats, rows=rows)
 
@@ -128,13 +133,14 @@ def markdown(res: dict) -> str:
             f"Fresh processes alternated, {res['rounds']} per side, persistent caches off; warm: median of "
             f"{res['repeats']} solves; ratio = {res['rev']} ÷ this tree (above 1: this tree is faster).\n\n"
             "| case | trace + lower s (this / rev) | XLA compile s (this / rev) | warm CPU s (this / rev, ratio) "
-            "| warm wall s (this / rev) | iterations (this / rev) | cost (this / rev) | same optimum |\n"
-            "|---|---|---|---|---|---|---|---|\n")
+            "| warm wall s (this / rev) | iterations (this / rev) | cost (this / rev) | max |Δx_N| | same optimum |\n"
+            "|---|---|---|---|---|---|---|---|---|\n")
     body = []
     for r in res["rows"]:
         a, b = r["this"], r["rev"]
         body.append(f"| {r['case']} | {a['trace_s']:.2f} / {b['trace_s']:.2f} | {a['compile_s']:.2f} / {b['compile_s']:.2f} "
                     f"| {a['warm_cpu_s']:.3f} / {b['warm_cpu_s']:.3f} ({b['warm_cpu_s'] / a['warm_cpu_s']:.2f}) "
                     f"| {a['warm_s']:.3f} / {b['warm_s']:.3f} | {a['iterations']} / {b['iterations']} "
-                    f"| {a['cost']:.10g} / {b['cost']:.10g} | {'yes' if r['same_optimum'] else 'NO'} |")
+                    f"| {a['cost']:.10g} / {b['cost']:.10g} | {r.get('x_end_diff', float('nan')):.1e} "
+                    f"| {'yes' if r['same_optimum'] else 'NO'} |")
     return head + "\n".join(body)
