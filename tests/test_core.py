@@ -108,6 +108,7 @@ def test_history_counts_the_line_search_trials(pendulum_solution):
     assert np.all(np.asarray(sol.history.trials[it:]) == 0)
 
 
+@pytest.mark.slow  # the default suite's cold compile time (issue 13); CI runs it
 def test_polish_steps_past_the_tolerance(pendulum_solution):
     """``Options.polish_tol``: converged at a loose ``tol``, it keeps stepping until the
     decrement is below ``polish_tol``; the status stays converged."""

@@ -73,6 +73,7 @@ def uni_m(x, p):
     return 10.0 * e @ e + 5.0 * x[3] ** 2
 
 
+@pytest.mark.slow  # 40 s of compiles (issue 13's default-suite time); CI runs it with the Medusa case
 def test_unicycle_gradients_at_default_options():
     params = {"drag": jnp.asarray(0.1), "goal": jnp.array([3.0, 3.0])}
     prob = pj.Problem(uni_f, uni_l, uni_m, jnp.zeros(4), 6.0, 120, params, n_inputs=2)
@@ -104,7 +105,7 @@ def test_unicycle_gradients_at_default_options():
 
 
 # -- (b) a Medusa mission with an obstacle --------------------------------------------------------
-@pytest.mark.slow  # 40 s of CPU: the default suite keeps (a), the same check on the unicycle
+@pytest.mark.slow  # 40 s of CPU; CI runs it
 def test_medusa_obstacle_gradients_at_default_options():
     mission = examples.example2(N=100)
     prob = build.build_problem(mission)
