@@ -488,9 +488,7 @@ def solve(problem: Problem, guess=None, *, options: Optional[Options] = None) ->
     alpha, mu, data, cfg = _prepare(problem, guess, options)
     c = 1 if options is None else int(options.coarse)
     if c > 1:
-        N = problem.N
-        if N % c or N // c < 2:
-            raise ValueError(f"options.coarse: expected a factor of N = {N} leaving at least 2 coarse steps, got {c}")
+        _check_factor(problem.N, c, "options.coarse")
         alpha, mu, data = _coarse_start(problem, alpha, mu, data, cfg, c)
         cfg = cfg._replace(from_curve=True)
     return _pronto(problem, alpha, mu, data, cfg)
@@ -533,12 +531,16 @@ def coarse_problem(problem: Problem, guess, c: int):
     grid point, the guess there)``.  Solved with the options less ``coarse`` and ``polish_tol``
     and handed to :func:`refine`, it gives what ``solve(problem, guess, options)`` gives with
     ``options.coarse = c``, as two programs (which compile at once, in two threads)."""
-    N = problem.N
-    if c < 2 or N % c or N // c < 2:
-        raise ValueError(f"coarse: expected a factor of N = {N} leaving at least 2 coarse steps, got {c}")
+    _check_factor(problem.N, c, "coarse", low=2)
     alpha, mu, from_curve, _ = _parse_guess(problem, guess)
     alpha_c, mu_c = coarsen_guess(alpha, mu, c)
-    return problem.replace(N=N // c), ((alpha_c, mu_c) if from_curve else mu_c)
+    return problem.replace(N=problem.N // c), ((alpha_c, mu_c) if from_curve else mu_c)
+
+
+def _check_factor(N: int, c: int, what: str, low: int = 1):
+    """Refuse a coarse factor ``c`` that does not divide ``N`` into at least 2 coarse steps."""
+    if c < low or N % c or N // c < 2:
+        raise ValueError(f"{what}: expected a factor of N = {N} leaving at least 2 coarse steps, got {c}")
 
 
 def coarse_options(options: Options) -> Options:
@@ -559,11 +561,9 @@ def refine(problem: Problem, coarse: Solution, guess=None, *, options: Optional[
                          f"{coarse.u.shape[0]} steps")
     start = _interpolate(coarse, c)
     if guess is not None:
-        if isinstance(guess, Solution):
-            guess = (guess.x, guess.u)
-        if not isinstance(guess, (tuple, list)):
+        gx, gu, from_curve, _ = _parse_guess(problem, guess)
+        if not from_curve:
             raise ValueError("guess: expected a pair (x (N+1, n), u (N, m)) or a Solution for refine")
-        gx, gu, _, _ = _parse_guess(problem, tuple(guess))
         start = _fallback(coarse, start, (gx, gu))
     alpha, mu, data, cfg = _prepare(problem, start, options.replace(coarse=1))
     return _pronto(problem, alpha, mu, _from_coarse(problem, data, cfg, coarse), cfg)
