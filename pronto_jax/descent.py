@@ -183,12 +183,15 @@ def first_usable(solve_lq, mu):
 
     def cond(state):
         attempt, d = state
-        return (~usable(d)) & (attempt < last)
+        return (attempt < 0) | ((~usable(d)) & (attempt < last))
 
     def body(state):
         attempt, _ = state
         return attempt + 1, solve_lq(attempt + 1)
 
-    attempt, direction = jax.lax.while_loop(cond, body, (jnp.array(0), solve_lq(jnp.array(0))))
+    # attempt −1 holds no direction: the loop's body is the one LQ solve of the program
+    shapes = jax.eval_shape(solve_lq, jnp.array(0))
+    none = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
+    attempt, direction = jax.lax.while_loop(cond, body, (jnp.array(-1), none))
     kind, shift = tier(attempt, mu)
     return direction, kind, shift

@@ -29,6 +29,8 @@ SHARED_SOLVES = {
 
 
 _TESTS = os.path.dirname(os.path.abspath(__file__))
+#: Module fixtures that every test uses and that share no solve (no group of their own).
+NOT_SHARED = {"_bounded_worker_memory"}
 
 
 def _shared_fixtures(item):
@@ -40,6 +42,8 @@ def _shared_fixtures(item):
         try:
             where = os.path.abspath(inspect.getfile(fd.func))
         except TypeError:
+            continue
+        if name in NOT_SHARED:
             continue
         if fd.scope in ("module", "session") and where.startswith(_TESTS + os.sep):
             names.append(SHARED_SOLVES.get(name, f"{os.path.basename(where)}::{name}"))
@@ -123,3 +127,41 @@ def cli_main(capsys, monkeypatch, tmp_path):
         return rc, out, err
 
     return call
+
+
+# -- a worker's memory, bounded between test modules --------------------------------------------
+#: Resident memory (MiB) above which a worker forgets its compiled programs after a module.
+WORKER_MEMORY_MIB = 2048
+
+
+def _resident_mib() -> float:
+    try:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):  # not Linux: no bound
+        return 0.0
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _bounded_worker_memory():
+    """After a module, a worker above ``WORKER_MEMORY_MIB`` drops its compiled programs (JAX's
+    and pronto_jax's executables: the next module loads what it needs from the disk caches)
+    and hands the freed heap back to the system.  Without it a slow-suite worker grows past
+    5 GiB (each mission's programs hold about 100 MiB, and glibc keeps what they freed), and
+    two such workers beside notebook kernels and CLI subprocesses come near the machine's
+    memory."""
+    yield
+    if _resident_mib() <= WORKER_MEMORY_MIB:
+        return
+    import ctypes
+    import gc
+
+    from pronto_jax import exec_cache
+
+    exec_cache.clear_memory()
+    jax.clear_caches()
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc
+        pass

@@ -85,6 +85,7 @@ def test_example3_vehicles_give_way():
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("example4-legs")  # the chain's programs, also compiled by test_route's minimum time
 def test_example4_formation_square():
     """The thesis's leg-by-leg chain (the route, the default, is tests/test_route.py's)."""
     res = solve_mission(examples.example4(mode="legs"))

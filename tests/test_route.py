@@ -257,6 +257,7 @@ def test_example4_route_holds_the_formation_without_loops(example4_energy):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("example4-legs")  # one worker compiles the chain's programs, not two at once
 def test_example4_minimum_time_route_against_the_legs():
     """Slow (two minimum-time searches, the chain on 4 × 300 steps): the route's minimum time beside
     the leg-by-leg chain's."""
