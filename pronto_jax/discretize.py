@@ -308,22 +308,28 @@ def rk_linearize(f, x, u, t, h, params, tab: Tableau, blocks=None):
 
         def matmul(a, b):
             return jnp.einsum("bij,bjk->bik", a, b)
-    Xs, fzs, Js, ks, Gs = [], [], [], [], []
+    # The stage states need only the stage values; the Jacobians of f at all of them are then
+    # one vmap (one copy of the Jacobian in the program, not s), and the chain rule after it.
+    Xs, ks = [], []
     for i in range(s):
-        Xi, top = x, top0
+        Xi = x
         for j in range(i):
             if tab.a[i, j] != 0.0:
                 Xi = Xi + (h * tab.a[i, j]) * ks[j]
+        Xs.append(Xi), ks.append(f(Xi, u, t + tab.c[i] * h, params))
+    fzs = jax.vmap(fz_at)(jnp.stack(Xs), t + jnp.asarray(tab.c, x.dtype) * h)
+    Js, Gs = [], []
+    for i in range(s):
+        top = top0
+        for j in range(i):
+            if tab.a[i, j] != 0.0:
                 top = top + (h * tab.a[i, j]) * Gs[j]
-        ti = t + tab.c[i] * h
-        ki = f(Xi, u, ti, params)
-        fz = fz_at(Xi, ti)
         Ji = jnp.concatenate([top, bottom], axis=-2)
-        Xs.append(Xi), fzs.append(fz), Js.append(Ji), ks.append(ki), Gs.append(matmul(fz, Ji))
+        Js.append(Ji), Gs.append(matmul(fzs[i], Ji))
     AB = top0 + h * sum(float(tab.b[i]) * Gs[i] for i in range(s) if tab.b[i] != 0.0)
     if lay is not None:
         AB = _to_dense(AB, lay.dense_fz)
-    return AB[:, :n], AB[:, n:], Stages(jnp.stack(Xs), jnp.stack(fzs), jnp.stack(Js))
+    return AB[:, :n], AB[:, n:], Stages(jnp.stack(Xs), fzs, jnp.stack(Js))
 
 
 def rk_weighted_hessian(f, stages: Stages, u, t, h, params, tab: Tableau, q, blocks=None):
