@@ -130,6 +130,23 @@ def tableau(integrator) -> Tableau:
     )
 
 
+def _combine(tab: Tableau, h, i: int, base, terms):
+    """``base + h Σ_{j<i} a_ij terms_j`` (zero tableau entries skipped)."""
+    for j in range(i):
+        if tab.a[i, j] != 0.0:
+            base = base + (h * tab.a[i, j]) * terms[j]
+    return base
+
+
+def _stages(f, x, u, t, h, params, tab: Tableau):
+    """The stage states ``X_i = x + h Σ_j a_ij k_j`` and values ``k_i = f(X_i, u, t + c_i h)``."""
+    Xs, ks = [], []
+    for i in range(len(tab.b)):
+        Xi = _combine(tab, h, i, x, ks)
+        Xs.append(Xi), ks.append(f(Xi, u, t + tab.c[i] * h, params))
+    return Xs, ks
+
+
 def rk_step(f, x, u, t, h, params, tab: Tableau):
     """One explicit Runge-Kutta step with the input held: ``x + h Σ_i b_i k_i``.
 
@@ -138,13 +155,7 @@ def rk_step(f, x, u, t, h, params, tab: Tableau):
     by stage in :func:`rk_linearize` and :func:`rk_weighted_hessian`, never by
     differentiating this composition.)
     """
-    ks = []
-    for i in range(len(tab.b)):
-        xi = x
-        for j in range(i):
-            if tab.a[i, j] != 0.0:
-                xi = xi + (h * tab.a[i, j]) * ks[j]
-        ks.append(f(xi, u, t + tab.c[i] * h, params))
+    ks = _stages(f, x, u, t, h, params, tab)[1]
     incr = sum(float(tab.b[i]) * ks[i] for i in range(len(ks)) if tab.b[i] != 0.0)
     return x + h * incr
 
@@ -310,21 +321,11 @@ def rk_linearize(f, x, u, t, h, params, tab: Tableau, blocks=None):
             return jnp.einsum("bij,bjk->bik", a, b)
     # The stage states need only the stage values; the Jacobians of f at all of them are then
     # one vmap (one copy of the Jacobian in the program, not s), and the chain rule after it.
-    Xs, ks = [], []
-    for i in range(s):
-        Xi = x
-        for j in range(i):
-            if tab.a[i, j] != 0.0:
-                Xi = Xi + (h * tab.a[i, j]) * ks[j]
-        Xs.append(Xi), ks.append(f(Xi, u, t + tab.c[i] * h, params))
+    Xs, _ = _stages(f, x, u, t, h, params, tab)
     fzs = jax.vmap(fz_at)(jnp.stack(Xs), t + jnp.asarray(tab.c, x.dtype) * h)
     Js, Gs = [], []
     for i in range(s):
-        top = top0
-        for j in range(i):
-            if tab.a[i, j] != 0.0:
-                top = top + (h * tab.a[i, j]) * Gs[j]
-        Ji = jnp.concatenate([top, bottom], axis=-2)
+        Ji = jnp.concatenate([_combine(tab, h, i, top0, Gs), bottom], axis=-2)
         Js.append(Ji), Gs.append(matmul(fzs[i], Ji))
     AB = top0 + h * sum(float(tab.b[i]) * Gs[i] for i in range(s) if tab.b[i] != 0.0)
     if lay is not None:

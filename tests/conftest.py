@@ -29,8 +29,6 @@ SHARED_SOLVES = {
 
 
 _TESTS = os.path.dirname(os.path.abspath(__file__))
-#: Module fixtures that every test uses and that share no solve (no group of their own).
-NOT_SHARED = {"_bounded_worker_memory"}
 
 
 def _shared_fixtures(item):
@@ -43,7 +41,7 @@ def _shared_fixtures(item):
             where = os.path.abspath(inspect.getfile(fd.func))
         except TypeError:
             continue
-        if name in NOT_SHARED:
+        if getattr(fd, "_autouse", False):  # every test uses it: it shares no solve
             continue
         if fd.scope in ("module", "session") and where.startswith(_TESTS + os.sep):
             names.append(SHARED_SOLVES.get(name, f"{os.path.basename(where)}::{name}"))
