@@ -222,12 +222,15 @@ def markdown(res) -> str:
     if res.get("startup"):
         rows = []
         for label, e in res["startup"].items():
-            rows.append([label, cell(e.get("wall_s")), cell(e.get("import_s")), cell(e.get("compile_s")),
-                         cell(e.get("solve_s")), cell(e.get("plotted_s")), e.get("rc")])
+            rows.append([label, cell(e.get("plotted_wall_s")), cell(e.get("wall_s")), cell(e.get("import_s")),
+                         cell(e.get("compile_s")), cell(e.get("solve_s")), cell(e.get("plotted_s")), e.get("rc")])
         out += ["## Process start to plotted Example 1 (fresh process: import, plan.solve_energy at T = 33 s "
                 "with verification, two PNGs)", "",
-                table(["persistent cache", "wall s", "import s", "compile s", "solve s", "plotted at s", "rc"], rows),
-                ""]
+                table(["persistent cache", "to the PNGs s", "to exit s", "import s", "compile s", "solve s",
+                       "plotted at s (in the process)", "rc"], rows),
+                "", "To the PNGs: from starting the process to its report, printed once the PNGs are written; to "
+                    "exit: the interpreter's shutdown included. Each cold run has a new empty cache; the warm runs "
+                    "use the last cold run's.", ""]
     for p in res.get("profile") or []:
         ms = {k: v * 1e3 for k, v in p["pieces_s"].items()}
         cs = p.get("pieces_compile_s", {})

@@ -36,35 +36,60 @@ def main(argv=None) -> int:
     t_plot = time.perf_counter() - T0
     print(json.dumps(dict(import_s=t_import, solved_s=t_solve, plotted_s=t_plot,
                           compile_s=res.compile_seconds, solve_s=res.solve_seconds, valid=bool(res.valid),
-                          T=float(res.T), status=res.status, files=paths)))
+                          T=float(res.T), status=res.status, files=paths)), flush=True)
     return 0
 
 
-def measure(runs=("cold", "warm")) -> dict:
-    """Wall time of a fresh process that solves and plots Example 1 (``pronto_bench.startup``),
-    with an empty persistent compilation cache and then with the cache it filled.
+def measure(runs=("cold", "cold", "warm", "warm")) -> dict:
+    """Wall time of a fresh process that solves and plots Example 1 (``pronto_bench.startup``):
+    with an empty persistent compilation cache (``"cold"``, a new one each time) or with the
+    cache the last cold run filled (``"warm"``).
 
+    Each entry has ``plotted_wall_s``, from starting the process to its report, which it prints
+    once the PNGs are written (what the user waits for), and ``wall_s``, to the process's exit
+    (the interpreter's shutdown after the plot, about 0.4 s, included).  Repeated labels are
+    numbered (``cold``, ``cold 2``, …): this machine's timings vary by 20-30 % from run to run.
     ``pronto-bench`` calls this; the child process runs :func:`main`."""
     import subprocess
     import tempfile
 
     from .timing import log
     out = {}
-    with tempfile.TemporaryDirectory(prefix="pronto-bench-cache-") as cache_dir, \
-            tempfile.TemporaryDirectory(prefix="pronto-bench-plot-") as plot_dir:
-        env = dict(os.environ, PRONTO_JAX_CACHE=cache_dir)
-        for label in runs:
-            log(f"start-up: fresh process, {label} persistent cache")
-            t0 = time.perf_counter()
-            p = subprocess.run([sys.executable, "-m", "pronto_bench.startup", plot_dir], env=env,
-                               capture_output=True, text=True)
-            wall = time.perf_counter() - t0
-            entry = dict(wall_s=wall, rc=p.returncode)
-            try:
-                entry.update(json.loads(p.stdout.strip().splitlines()[-1]))
-            except Exception:
-                entry["stderr_tail"] = p.stderr[-2000:]
-            out[label] = entry
+    with tempfile.TemporaryDirectory(prefix="pronto-bench-plot-") as plot_dir:
+        cache_dir = None
+        seen = {}
+        try:
+            for label in runs:
+                seen[label] = seen.get(label, 0) + 1
+                name = label if seen[label] == 1 else f"{label} {seen[label]}"
+                if label == "cold" or cache_dir is None:
+                    if cache_dir is not None:
+                        cache_dir.cleanup()
+                    cache_dir = tempfile.TemporaryDirectory(prefix="pronto-bench-cache-")
+                env = dict(os.environ, PRONTO_JAX_CACHE=cache_dir.name)
+                log(f"start-up: fresh process, {name} persistent cache")
+                t0 = time.perf_counter()
+                p = subprocess.Popen([sys.executable, "-m", "pronto_bench.startup", plot_dir], env=env,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                lines = []  # up to the report, printed (and flushed) once the PNGs are written
+                while not (lines and lines[-1].startswith("{")):
+                    line = p.stdout.readline()
+                    if not line:
+                        break
+                    lines.append(line)
+                plotted = time.perf_counter() - t0
+                rest, err = p.communicate()
+                wall = time.perf_counter() - t0
+                report = lines[-1] if lines and lines[-1].startswith("{") else None
+                entry = dict(wall_s=wall, plotted_wall_s=plotted if report else None, rc=p.returncode)
+                try:
+                    entry.update(json.loads(report))
+                except Exception:
+                    entry["stderr_tail"] = err[-2000:]
+                out[name] = entry
+        finally:
+            if cache_dir is not None:
+                cache_dir.cleanup()
     return out
 
 

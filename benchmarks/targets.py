@@ -1,9 +1,11 @@
 """The speed targets that ``pronto-bench`` checks its measurements against: a 32-value T
 sweep at most 4x one solve, warm time linear in N, 10x IPOPT's warm time (on the same barrier
 problem, and with hard constraints), 3x fatrop's, compile under 5 s, process start to a
-plotted Example 1 under 20 s.
+plotted Example 1 within 8 s from an empty cache and 3 s from a warm one.
 """
 from __future__ import annotations
+
+import statistics
 
 from .report import cell
 
@@ -84,12 +86,22 @@ def targets(res) -> list:
     ms = multistart_target(res.get("multistart"))
     if ms is not None:
         out.append(ms)
-    su = res.get("startup")
-    if su and "cold" in su:
-        cold, warm = su["cold"].get("wall_s"), (su.get("warm") or {}).get("wall_s")
-        add("startup", "process start to plotted Example 1 < 20 s (cold persistent cache)", cold,
-            cold is not None and cold < 20.0 and su["cold"].get("rc") == 0,
-            f"cold {cold:.1f} s, warm cache {warm:.1f} s" if warm is not None else f"cold {cold:.1f} s")
-    else:
-        add("startup", "process start to plotted Example 1 < 20 s", None, None, "not measured")
+    su = res.get("startup") or {}
+    colds = [e for k, e in su.items() if k.split()[0] == "cold"]
+    warms = [e for k, e in su.items() if k.split()[0] == "warm"]
+    for what, runs, goal in (("cold", colds, 8.0), ("warm", warms, 3.0)):
+        name = f"startup_{what}"
+        text = (f"process start to plotted Example 1 energy <= {goal:g} s "
+                f"({'empty' if what == 'cold' else 'warm'} persistent cache)")
+        times = [e.get("plotted_wall_s") for e in runs if e.get("rc") == 0 and e.get("plotted_wall_s") is not None]
+        if not runs:
+            add(name, text, None, None, "not measured")
+            continue
+        if len(times) < len(runs):
+            add(name, text, None, False, f"{len(runs) - len(times)} of {len(runs)} runs failed")
+            continue
+        med = statistics.median(times)
+        add(name, text, med, med <= goal,
+            f"median of {len(times)} fresh processes: {', '.join(f'{t:.2f}' for t in times)} s to the PNGs; "
+            "to the process's exit " + ", ".join(f"{e['wall_s']:.2f}" for e in runs) + " s")
     return out

@@ -21,6 +21,7 @@ All are ``vmap``-s over the grid points (no Python loop per step).
 """
 from __future__ import annotations
 
+import weakref
 from typing import Callable, NamedTuple, Optional
 
 import jax
@@ -49,6 +50,32 @@ class Discretization(NamedTuple):
     terminal_cost: Callable  # m̃(x, eps, delta): m + ε Σ β_δ(g) (terminal constraints) + b(θ) (free θ bounds)
 
 
+#: ``jax.jit`` of each problem function seen (:func:`_traced_once`), dropped with the function.
+_JITTED = weakref.WeakKeyDictionary()
+
+
+def _traced_once(fn):
+    """``fn`` (a problem's dynamics, cost or constraints) as a ``jax.jit`` function, one per ``fn``.
+
+    A solve calls ``f`` at every RK stage and differentiates it several ways, and a plan's coarse
+    and full-grid solves and its verification call it again.  Called as a jitted function,
+    ``f`` is traced once for its per-step shapes, and JAX keeps each derivative of that trace
+    (jvp, vmap, transpose) for the next call site instead of running the Python again: the
+    second solve program of a plan traces in two thirds of the time.  XLA inlines the calls,
+    so the compiled program is the same.  A function that cannot be weakly referenced is left
+    as it is.
+    """
+    if fn is None:
+        return None
+    try:
+        jitted = _JITTED.get(fn)
+        if jitted is None:
+            jitted = _JITTED[fn] = jax.jit(fn)
+        return jitted
+    except TypeError:  # not weakly referenceable, or unhashable
+        return fn
+
+
 def discretization(problem: Problem, integrator="rk4", hockey=()) -> Discretization:
     """The step map, barrier-augmented running cost and objective of ``problem``.
 
@@ -58,7 +85,7 @@ def discretization(problem: Problem, integrator="rk4", hockey=()) -> Discretizat
     p = problem.params
     t, h = discretize.grid(problem.T, problem.N)
     tab = discretize.tableau(integrator)
-    f, l, m, c = problem.dynamics, problem.running_cost, problem.terminal_cost, problem.constraints
+    f, l, m, c = (_traced_once(fn) for fn in (problem.dynamics, problem.running_cost, problem.terminal_cost, problem.constraints))
     mask = np.asarray(hockey, dtype=bool)
 
     def step(x, u, tk):

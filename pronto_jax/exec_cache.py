@@ -33,7 +33,9 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import contextlib
 import functools
+import gc
 import hashlib
 import os
 import pickle
@@ -212,7 +214,9 @@ def _pool():
     if _POOL is None:
         from concurrent.futures import ThreadPoolExecutor
 
-        _POOL = ThreadPoolExecutor(max_workers=2, thread_name_prefix="pronto-compile")
+        # three: a plan's coarse solve, full-grid solve and verification compile at once (two
+        # workers left the verification, traced last, waiting for a solve's compile to end)
+        _POOL = ThreadPoolExecutor(max_workers=3, thread_name_prefix="pronto-compile")
     return _POOL
 
 
@@ -222,11 +226,31 @@ def _abstract(out_info):
                         out_info)
 
 
-def start(fn, args, static, *, background: bool = True) -> Pending:
+@contextlib.contextmanager
+def _collector_paused():
+    """Python's cyclic garbage collector paused (if it was on) for the block.
+
+    Tracing a solve allocates a few hundred thousand short-lived objects, and each
+    generation-2 collection they set off walks every object of the process (JAX, SciPy,
+    matplotlib): about 1 s of a cold start's 3-4 s of tracing on the benchmark machine.
+    What the trace leaves is collected when the collector runs again.
+    """
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
+def start(fn, args, static, *, background: bool = True, before_trace=None) -> Pending:
     """Start getting ``fn`` compiled for ``args`` (arrays or ``ShapeDtypeStruct`` s) with the
     static keyword arguments ``static``: from this process, from disk, or traced now and
     compiled in a thread (``background``; XLA's compile leaves the interpreter free, so the
-    caller traces the next program meanwhile).  See :func:`compiled`."""
+    caller traces the next program meanwhile).  ``before_trace``: called first when the
+    program has to be traced (found neither in this process nor on disk).  See
+    :func:`compiled`."""
     t0 = time.perf_counter()
     try:
         key = key_of(fn, args, static)
@@ -251,7 +275,10 @@ def start(fn, args, static, *, background: bool = True) -> Pending:
             with _LOCK:
                 _MEMORY[mem_key] = exe
             return Pending(t0, _abstract(exe.out_info), exe=exe)
-    lowered = fn.lower(*args, **static)
+    if before_trace is not None:
+        before_trace()
+    with _collector_paused():
+        lowered = fn.lower(*args, **static)
 
     def work():
         hits = _hits()

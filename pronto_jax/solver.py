@@ -405,7 +405,11 @@ def _pronto(problem: Problem, alpha, mu, data: _Data, cfg: _Config) -> Solution:
                       phase=jnp.array(_PROJECT),
                       status=jnp.array(Status.MAX_ITERATIONS), done=jnp.array(False),
                       history=_empty_history(cfg.max_iter), theta=data.theta0)
-    s = jax.lax.while_loop(lambda s: ~s.done, functools.partial(_pass, c), init)
+    # ``s.it >= 0`` always holds; it makes the condition read two carry entries.  On ``~s.done``
+    # alone XLA takes ``done`` for an induction variable and, at each of its while-loop passes,
+    # copies out and simplifies everything the next ``done`` depends on (the whole body) to look
+    # for a trip count: a quarter of the solve's compile (BENCHMARKS.md).
+    s = jax.lax.while_loop(lambda s: ~s.done & (s.it >= 0), functools.partial(_pass, c), init)
     if disc is not None:
         c = c._replace(d=disc(s.theta))
     return _solution(c, problem, s)

@@ -172,6 +172,22 @@ def _law(t_grid, xp, up, K, f0, f1, lo, hi, hermite):
     return u_of, interval
 
 
+def diffrax_ready():
+    """diffrax, imported, with the eager operations of its tracing already compiled.
+
+    Imported here, not at the top: a process that loads its compiled plans never needs it
+    (about 1 s of a fresh process's start).  Its Runge-Kutta step checks its constant
+    result with ``diffrax.is_okay`` while being traced, which runs (and so compiles) two
+    tiny computations.  Run first, before a plan's solve programs compile in the
+    background (:func:`pronto_jax.missions.plan.prepare_single`), they take milliseconds;
+    during those compiles they wait seconds for XLA's busy compile threads.
+    """
+    import diffrax
+
+    diffrax.is_okay(diffrax.RESULTS.successful)
+    return diffrax
+
+
 @functools.partial(jax.jit, static_argnames=("f", "N", "samples_per_step", "max_steps"))
 def _resimulate(f, N, x0, T, p, x_plan, u_plan, K, lo, hi, rtol, atol, hermite, *,
                 samples_per_step, max_steps):
@@ -189,7 +205,7 @@ def _resimulate(f, N, x0, T, p, x_plan, u_plan, K, lo, hi, rtol, atol, hermite, 
         return f(x, u_of(k, t, x), t, p)
 
     ts = _sample_times(t_grid, samples_per_step)
-    import diffrax  # here: a process that loads its compiled plans never needs it
+    diffrax = diffrax_ready()
 
     controller = diffrax.ClipStepSizeController(
         diffrax.PIDController(rtol=rtol, atol=atol), jump_ts=t_grid[1:-1])

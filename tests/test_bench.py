@@ -30,7 +30,8 @@ def _solver(name, problem="barrier", **kw):
     return e
 
 
-def _results(*, ratio32=3.0, Ns=(250, 500, 1000), slope=1.0, ipopt_warm=2.0, compile_s=4.0, cold=15.0, rc=0):
+def _results(*, ratio32=3.0, Ns=(250, 500, 1000), slope=1.0, ipopt_warm=2.0, compile_s=4.0, cold=7.0, warm=2.0,
+             rc=0):
     """A results dict shaped like bench.json, with values chosen here."""
     pronto = _solver("pronto", warm_median_s=0.2, iterations=29)
     ipopt = _solver("ipopt-barrier", warm_median_s=ipopt_warm, warm_cpu_median_s=0.5, iterations=13,
@@ -60,7 +61,10 @@ def _results(*, ratio32=3.0, Ns=(250, 500, 1000), slope=1.0, ipopt_warm=2.0, com
                                        optax="0.2", numpy="2", date="2026-01-01T00:00:00"),
                           total_seconds=157.0, uptime_end="up 4 min"),
                 cases={"example1-energy": ex1}, scaling=dict(N=nrows, batch=batch),
-                startup=dict(cold=dict(wall_s=cold, rc=rc), warm=dict(wall_s=5.0, rc=0)), targets=[])
+                startup={"cold": dict(plotted_wall_s=cold, wall_s=cold + 0.4, rc=rc),
+                         "cold 2": dict(plotted_wall_s=cold - 1.0, wall_s=cold - 0.6, rc=0),
+                         "cold 3": dict(plotted_wall_s=cold + 1.0, wall_s=cold + 1.4, rc=0),
+                         "warm": dict(plotted_wall_s=warm, wall_s=warm + 0.4, rc=0)}, targets=[])
 
 
 def _verdicts(res):
@@ -69,20 +73,22 @@ def _verdicts(res):
 
 def test_targets_met_and_missed_on_the_thresholds():
     met = targets.targets(_results())
-    assert [t["name"] for t in met] == ["sweep32", "linear_in_N", "speedup_vs_ipopt", "compile", "startup"]
+    names = ["sweep32", "linear_in_N", "speedup_vs_ipopt", "compile", "startup_cold", "startup_warm"]
+    assert [t["name"] for t in met] == names
     for t in met:
         assert set(t) == set(TARGET_FIELDS)
         assert t["met"] is True, t
     m = {t["name"]: t["measured"] for t in met}
     assert m["sweep32"] == 3.0 and m["speedup_vs_ipopt"] == pytest.approx(10.0)
-    assert m["linear_in_N"] == pytest.approx(1.0, abs=1e-9) and m["compile"] == 4.0 and m["startup"] == 15.0
+    assert m["linear_in_N"] == pytest.approx(1.0, abs=1e-9) and m["compile"] == 4.0
+    assert m["startup_cold"] == 7.0 and m["startup_warm"] == 2.0  # the median of the runs, to the PNGs
     # each target just inside and just outside its threshold
-    inside = _verdicts(_results(ratio32=4.0, slope=1.149, ipopt_warm=2.0, compile_s=4.99, cold=19.9))
-    assert inside == dict(sweep32=True, linear_in_N=True, speedup_vs_ipopt=True, compile=True, startup=True)
-    outside = _verdicts(_results(ratio32=4.01, slope=1.151, ipopt_warm=1.99, compile_s=5.0, cold=20.0))
-    assert outside == dict(sweep32=False, linear_in_N=False, speedup_vs_ipopt=False, compile=False, startup=False)
+    inside = _verdicts(_results(ratio32=4.0, slope=1.149, ipopt_warm=2.0, compile_s=4.99, cold=8.0, warm=3.0))
+    assert inside == dict.fromkeys(names, True)
+    outside = _verdicts(_results(ratio32=4.01, slope=1.151, ipopt_warm=1.99, compile_s=5.0, cold=8.01, warm=3.01))
+    assert outside == dict.fromkeys(names, False)
     # a start-up process that failed misses the target however fast it was
-    assert _verdicts(_results(rc=1))["startup"] is False
+    assert _verdicts(_results(rc=1))["startup_cold"] is False
 
 
 def test_targets_not_measured():
@@ -91,7 +97,7 @@ def test_targets_not_measured():
     res.pop("startup")
     res["cases"]["example1-energy"]["ipopt_over_pronto_warm"] = None
     out = {t["name"]: t for t in targets.targets(res)}
-    for name in ("sweep32", "linear_in_N", "speedup_vs_ipopt", "startup"):
+    for name in ("sweep32", "linear_in_N", "speedup_vs_ipopt", "startup_cold", "startup_warm"):
         assert out[name]["met"] is None and out[name]["measured"] is None, name
         assert out[name]["detail"] == "not measured"
     assert out["compile"]["met"] is True
@@ -132,19 +138,19 @@ def test_markdown_tables_from_hand_built_results():
     assert "| 500 | 5 | 0.0002 (0.0001–0.001) | 0.0001 | 30 | 0.00667 | — | — | — | — / — | — |" in lines
     assert not any(line.startswith("## Scaling with the number of vehicles") for line in lines)
     assert "| 32 | 30 | 1.2 (1–1.5) | 1 | 0.0375 | 3 / 2.5 | 35 / 30.2 | 32/32 |  |" in lines
-    assert "| cold | 15 | — | — | — | — | 0 |" in lines
+    assert "| cold | 7 | 7.4 | — | — | — | — | 0 |" in lines
     # the targets: every verdict in its row
     i = lines.index("## Targets")
     assert lines[i + 2] == "| target | goal | measured | verdict | detail |"
     rows = [line for line in lines[i + 4:] if line.startswith("| ")]
     assert [r.split(" | ")[0][2:] for r in rows] == ["sweep32", "linear_in_N", "speedup_vs_ipopt", "compile",
-                                                       "startup"]
+                                                       "startup_cold", "startup_warm"]
     assert all(r.split(" | ")[3] == "met" for r in rows)
     res["targets"] = targets.targets(_results(compile_s=6.0, cold=30.0))
     res["targets"][0].update(measured=None, met=None)
     verdicts = [line.split(" | ")[3] for line in report.markdown(res).split("## Targets")[1].split("\n")
                 if line.startswith("| ") and not line.startswith("| target")]
-    assert verdicts == ["—", "met", "met", "missed", "missed"]
+    assert verdicts == ["—", "met", "met", "missed", "missed", "met"]
 
 
 def test_cells_and_json_numbers():
@@ -247,7 +253,7 @@ def test_report_has_every_field(quick):
     assert [r["N"] for r in data["scaling"]["N"]] == [125, 250]
     assert [r["B"] for r in data["scaling"]["batch"]["rows"]] == [2]
     names = {t["name"] for t in data["targets"]}
-    assert names == {"sweep32", "linear_in_N", "speedup_vs_ipopt", "compile", "startup"}
+    assert names == {"sweep32", "linear_in_N", "speedup_vs_ipopt", "compile", "startup_cold", "startup_warm"}
     for t in data["targets"]:
         for k in TARGET_FIELDS:
             assert k in t

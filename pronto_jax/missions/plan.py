@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import exec_cache, free, solve, solver
+from .. import exec_cache, free, solve, solver, verify
 from ..solution import Solution, Status, status_name
 from ..vehicles import medusa
 from ..verify import resimulate
@@ -430,11 +430,13 @@ def prepare_single(programs):
     in a thread, and they compile two at once (about a third less wall time than one
     program holding the solve and the verification, on two cores)."""
     t0 = time.perf_counter()
+    # diffrax (the verification's) imported and primed before the first compile starts
+    prime = verify.diffrax_ready if any(fn is _check_program for fn, _, _ in programs) else None
     pending, prev = [], None
     for fn, args, static in programs:
         if prev is not None:
             args = (args[0], prev.out_info, *args[2:])
-        prev = exec_cache.start(fn, args, static)
+        prev = exec_cache.start(fn, args, static, before_trace=prime if not pending else None)
         pending.append(prev)
     exes = [p.result()[0] for p in pending]
     return (*exes, time.perf_counter() - t0)
