@@ -28,6 +28,11 @@ cannot be read is deleted and the program compiled again.  Executables that JAX 
 loaded from its persistent cache are not re-serialised (this jaxlib's CPU client drops
 their kernels when serialising them again); such a program is compiled once more, with a
 compile option at its default value that only changes JAX's cache key, and then saved.
+A program saved here is not written to JAX's cache as well (JAX's cache is still read).
+
+Tracing pauses Python's garbage collector (:func:`_collector_paused`), and programs started
+in the background compile three at once (a plan's coarse solve, full-grid solve and
+verification; :func:`pronto_jax.missions.plan.prepare_single`).
 """
 from __future__ import annotations
 
@@ -209,6 +214,29 @@ class Pending:
 _POOL = None
 
 
+def _compile_options(background: bool) -> dict:
+    """XLA options for a program compiled here.  In the background (a plan's programs compile
+    at once, in threads), on the CPU: LLVM's code generation in one piece
+    (``xla_cpu_parallel_codegen_split_count = 1``) instead of split across threads, which
+    are busy with the other programs: 3 % less compile CPU and a cold start 0.2-0.3 s shorter
+    on the 2-core benchmark machine, the same code."""
+    if background and jax.default_backend() == "cpu":
+        return {"xla_cpu_parallel_codegen_split_count": 1}
+    return {}
+
+
+def _jax_cache_unwritten():
+    """In this thread, JAX's persistent cache read but not written: for programs saved here,
+    whose executable this cache loads first.  A second copy cost a serialisation, a
+    compression and a file of its own (0.5 s of CPU for a plan's three programs)."""
+    try:
+        from jax._src import config as jax_config
+
+        return jax_config.persistent_cache_min_compile_time_secs(float("inf"))
+    except (ImportError, AttributeError, TypeError):  # a JAX without this setting
+        return contextlib.nullcontext()
+
+
 def _pool():
     global _POOL
     if _POOL is None:
@@ -280,19 +308,21 @@ def start(fn, args, static, *, background: bool = True, before_trace=None) -> Pe
     with _collector_paused():
         lowered = fn.lower(*args, **static)
 
+    options = _compile_options(background)
+
     def work():
-        hits = _hits()
-        exe = lowered.compile()
-        STATS["compiled"] += 1
-        save = path
-        if save is not None:
-            if _hits() != hits:  # from JAX's cache: not re-serialisable (see above)
+        with _jax_cache_unwritten() if path is not None else contextlib.nullcontext():
+            hits = _hits()
+            exe = lowered.compile(compiler_options=options) if options else lowered.compile()
+            STATS["compiled"] += 1
+            save = path
+            if save is not None and _hits() != hits:  # from JAX's cache: not re-serialisable (see above)
                 hits = _hits()
-                exe = lowered.compile(compiler_options={"xla_embed_ir_in_executable": False})
+                exe = lowered.compile(compiler_options=dict(options, xla_embed_ir_in_executable=False))
                 if _hits() != hits:
                     save = None
-            if save is not None:
-                _save(save, exe)
+        if save is not None:
+            _save(save, exe)
         with _LOCK:
             _MEMORY[mem_key] = exe
         return exe

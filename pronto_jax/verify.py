@@ -178,9 +178,9 @@ def diffrax_ready():
     Imported here, not at the top: a process that loads its compiled plans never needs it
     (about 1 s of a fresh process's start).  Its Runge-Kutta step checks its constant
     result with ``diffrax.is_okay`` while being traced, which runs (and so compiles) two
-    tiny computations.  Run first, before a plan's solve programs compile in the
-    background (:func:`pronto_jax.missions.plan.prepare_single`), they take milliseconds;
-    during those compiles they wait seconds for XLA's busy compile threads.
+    tiny computations.  Run while at most one of a plan's programs compiles in the background
+    (:func:`pronto_jax.missions.plan.prepare_single`), they take milliseconds; while two
+    compile, they wait seconds for XLA's busy compile threads.
     """
     import diffrax
 

@@ -415,3 +415,26 @@ def test_first_order_direction_is_capped_and_other_tiers_are_not():
     small = Direction(z, v, jnp.array(-2.0), jnp.array(True))  # decrement 1 < cap: untouched
     same, _ = core._capped(small, jnp.array([3.0]), jnp.array(DirectionKind.FIRST_ORDER), J)
     assert float(same.slope) == -2.0
+
+
+def test_problem_functions_are_jitted_once_each():
+    """``derivatives._traced_once``: one ``jax.jit`` per function (so its trace is shared by every
+    call site), the same values; a callable that cannot be weakly referenced is used as it is."""
+    from pronto_jax import derivatives
+
+    def f(x, u, t, p):
+        return -x + u * jnp.cos(t)
+
+    class NoWeakref:
+        __slots__ = ()
+
+        def __call__(self, x, u, t, p):
+            return -x + u
+
+    j = derivatives._traced_once(f)
+    assert j is derivatives._traced_once(f) and j is not f
+    x, u = jnp.array([0.3, -1.2]), jnp.array([0.5, 0.25])
+    np.testing.assert_array_equal(np.asarray(j(x, u, 0.7, None)), np.asarray(f(x, u, 0.7, None)))
+    g = NoWeakref()
+    assert derivatives._traced_once(g) is g
+    assert derivatives._traced_once(None) is None

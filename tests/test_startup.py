@@ -137,3 +137,86 @@ def test_new_process_new_obstacle_count_loads_the_program(tmp_path):
     # depends on the machine's load, so the ratio is checked, not the issue's 0.5 s)
     assert three["compile"] < two["compile"] / 5
     assert os.listdir(tmp_path / exec_cache.SUBDIR)
+
+
+def test_tracing_pauses_the_garbage_collector_and_restores_it():
+    import gc
+
+    assert gc.isenabled()
+    with exec_cache._collector_paused():
+        assert not gc.isenabled()
+    assert gc.isenabled()
+    gc.disable()
+    try:  # a collector the caller turned off stays off
+        with exec_cache._collector_paused():
+            assert not gc.isenabled()
+        assert not gc.isenabled()
+    finally:
+        gc.enable()
+
+
+_JAX_CACHE_CHILD = """
+import os, sys
+import jax, jax.numpy as jnp
+from pronto_jax import exec_cache
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+def saved_here(x):
+    return jnp.cos(x) * 2.0
+saved_here.__pronto_key__ = "tests.saved_here"
+
+def jax_only(x):
+    return jnp.tan(x) * 3.0
+
+x = jnp.linspace(0.0, 1.0, 9)
+exe, _ = exec_cache.compiled(jax.jit(saved_here), (x,), {})
+jax.jit(jax_only).lower(x).compile()
+print(sorted(os.listdir(sys.argv[1])))
+"""
+
+
+def test_programs_saved_here_are_not_written_to_jax_cache_too(tmp_path):
+    """A program this cache saves is kept once, in its own folder; JAX's persistent cache (in the
+    same folder) still gets the programs this cache does not save."""
+    p = subprocess.run([sys.executable, "-c", _JAX_CACHE_CHILD, str(tmp_path)], capture_output=True, text=True,
+                       timeout=300, env=dict(os.environ, PRONTO_JAX_CACHE=str(tmp_path)))
+    assert p.returncode == 0, p.stderr[-2000:]
+    names = " ".join(eval(p.stdout.strip().splitlines()[-1]))
+    assert exec_cache.SUBDIR in names
+    assert "jax_only" in names  # the control: JAX's cache is on and writes its entries
+    assert "saved_here" not in names
+    assert len(os.listdir(tmp_path / exec_cache.SUBDIR)) == 1
+
+
+_PRIME_CHILD = """
+import functools, sys
+import jax
+from jax._src import compiler
+from pronto_jax import examples, verify
+from pronto_jax.missions import plan
+(solve, a0, s0), (check, a1, s1) = plan.single_program(examples.example1("energy", N=60), 33.0)
+sol = jax.eval_shape(functools.partial(solve, **s0), *a0)
+if sys.argv[1] == "primed":
+    verify.diffrax_ready()
+count, orig = [0], compiler.backend_compile_and_load
+def counted(*a, **k):
+    count[0] += 1
+    return orig(*a, **k)
+compiler.backend_compile_and_load = counted
+check.trace(a1[0], sol, **s1)
+print(count[0])
+"""
+
+
+def test_verification_traces_without_compiling_once_diffrax_is_primed():
+    """Tracing the verification runs diffrax's eager operations (each an XLA compile) unless
+    ``verify.diffrax_ready`` ran them first: ``plan.prepare_single`` runs it while at most one
+    program compiles, because while two compile those small compiles wait for seconds."""
+    def compiles(mode):
+        p = subprocess.run([sys.executable, "-c", _PRIME_CHILD, mode], capture_output=True, text=True,
+                           timeout=300, env=dict(os.environ, PRONTO_JAX_CACHE="off"))
+        assert p.returncode == 0, p.stderr[-2000:]
+        return int(p.stdout.strip().splitlines()[-1])
+
+    assert compiles("plain") >= 1
+    assert compiles("primed") == 0

@@ -430,13 +430,14 @@ def prepare_single(programs):
     in a thread, and they compile two at once (about a third less wall time than one
     program holding the solve and the verification, on two cores)."""
     t0 = time.perf_counter()
-    # diffrax (the verification's) imported and primed before the first compile starts
+    # diffrax (the verification's) imported and primed while the first program compiles alone:
+    # its eager operations wait seconds for XLA's compile threads once two programs compile
     prime = verify.diffrax_ready if any(fn is _check_program for fn, _, _ in programs) else None
     pending, prev = [], None
     for fn, args, static in programs:
         if prev is not None:
             args = (args[0], prev.out_info, *args[2:])
-        prev = exec_cache.start(fn, args, static, before_trace=prime if not pending else None)
+        prev = exec_cache.start(fn, args, static, before_trace=prime if len(pending) == 1 else None)
         pending.append(prev)
     exes = [p.result()[0] for p in pending]
     return (*exes, time.perf_counter() - t0)
