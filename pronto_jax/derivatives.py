@@ -50,20 +50,21 @@ class Discretization(NamedTuple):
     terminal_cost: Callable  # m̃(x, eps, delta): m + ε Σ β_δ(g) (terminal constraints) + b(θ) (free θ bounds)
 
 
-#: ``jax.jit`` of each problem function seen (:func:`_traced_once`), dropped with the function.
+#: ``jax.jit`` of each problem's dynamics seen (:func:`_traced_once`), dropped with the function.
 _JITTED = weakref.WeakKeyDictionary()
 
 
 def _traced_once(fn):
-    """``fn`` (a problem's dynamics, cost or constraints) as a ``jax.jit`` function, one per ``fn``.
+    """``fn`` (a problem's dynamics) as a ``jax.jit`` function, one per ``fn``.
 
     A solve calls ``f`` at every RK stage and differentiates it several ways, and a plan's coarse
     and full-grid solves and its verification call it again.  Called as a jitted function,
     ``f`` is traced once for its per-step shapes, and JAX keeps each derivative of that trace
     (jvp, vmap, transpose) for the next call site instead of running the Python again: the
-    second solve program of a plan traces in two thirds of the time.  XLA inlines the calls,
-    so the compiled program is the same.  A function that cannot be weakly referenced is left
-    as it is.
+    second solve program of a plan traces in two thirds of the time, and XLA inlines the calls.
+    Only the dynamics: the costs and constraints wrapped alike made Examples 2 and 3 solve 5-7 %
+    slower warm (more of their intermediate values kept for the derivatives), for little
+    tracing saved.  A function that cannot be weakly referenced is left as it is.
     """
     if fn is None:
         return None
@@ -85,7 +86,7 @@ def discretization(problem: Problem, integrator="rk4", hockey=()) -> Discretizat
     p = problem.params
     t, h = discretize.grid(problem.T, problem.N)
     tab = discretize.tableau(integrator)
-    f, l, m, c = (_traced_once(fn) for fn in (problem.dynamics, problem.running_cost, problem.terminal_cost, problem.constraints))
+    f, l, m, c = _traced_once(problem.dynamics), problem.running_cost, problem.terminal_cost, problem.constraints
     mask = np.asarray(hockey, dtype=bool)
 
     def step(x, u, tk):
