@@ -36,9 +36,9 @@ verification; :func:`pronto_jax.missions.plan.prepare_single`).
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import enum
-import contextlib
 import functools
 import gc
 import hashlib
@@ -260,8 +260,9 @@ def _collector_paused():
 
     Tracing a solve allocates a few hundred thousand short-lived objects, and each
     generation-2 collection they set off walks every object of the process (JAX, SciPy,
-    matplotlib): about 1 s of a cold start's 3-4 s of tracing on the benchmark machine.
-    What the trace leaves is collected when the collector runs again.
+    matplotlib): before the pause, collections took 1.0 s of a cold start's 8.1 s of
+    main-thread CPU on the benchmark machine.  What the trace leaves is collected when the
+    collector runs again.
     """
     was = gc.isenabled()
     gc.disable()

@@ -418,8 +418,9 @@ def test_first_order_direction_is_capped_and_other_tiers_are_not():
 
 
 def test_problem_functions_are_jitted_once_each():
-    """``derivatives._traced_once`` (the dynamics): one ``jax.jit`` per function (its trace shared by every
-    call site), the same values; a callable that cannot be weakly referenced is used as it is."""
+    """``derivatives._traced_once`` (for the dynamics): one ``jax.jit`` per function, whose trace
+    every call site shares, with the same values; a callable that cannot be weakly referenced
+    is used as it is."""
     from pronto_jax import derivatives
 
     def f(x, u, t, p):

@@ -426,9 +426,9 @@ def single_program(mission: Mission, T: float, *, x0=None, goals=None, guess=Non
 
 def prepare_single(programs):
     """The executables of :func:`single_program`'s programs and the seconds spent getting
-    them, ``(*executables, seconds)``: each program is traced while the one before compiles
-    in a thread, and they compile two at once (about a third less wall time than one
-    program holding the solve and the verification, on two cores)."""
+    them, ``(*executables, seconds)``: each program is traced while the ones before compile
+    in threads, all of them at once (about a third less wall time than one program holding
+    the solve and the verification, on two cores)."""
     t0 = time.perf_counter()
     # diffrax (the verification's) imported and primed while the first program compiles alone:
     # its eager operations wait seconds for XLA's compile threads once two programs compile
