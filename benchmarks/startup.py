@@ -68,9 +68,12 @@ def measure(runs=("cold", "cold", "warm", "warm")) -> dict:
                     cache_dir = tempfile.TemporaryDirectory(prefix="pronto-bench-cache-")
                 env = dict(os.environ, PRONTO_JAX_CACHE=cache_dir.name)
                 log(f"start-up: fresh process, {name} persistent cache")
+                # stderr to a file: a pipe left unread while waiting for the report could fill with
+                # warnings and stall the child
+                errf = tempfile.TemporaryFile(mode="w+")
                 t0 = time.perf_counter()
                 p = subprocess.Popen([sys.executable, "-m", "pronto_bench.startup", plot_dir], env=env,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                     stdout=subprocess.PIPE, stderr=errf, text=True)
                 lines = []  # up to the report, printed (and flushed) once the PNGs are written
                 while not (lines and lines[-1].startswith("{")):
                     line = p.stdout.readline()
@@ -78,8 +81,11 @@ def measure(runs=("cold", "cold", "warm", "warm")) -> dict:
                         break
                     lines.append(line)
                 plotted = time.perf_counter() - t0
-                rest, err = p.communicate()
+                p.communicate()
                 wall = time.perf_counter() - t0
+                errf.seek(0)
+                err = errf.read()
+                errf.close()
                 report = lines[-1] if lines and lines[-1].startswith("{") else None
                 entry = dict(wall_s=wall, plotted_wall_s=plotted if report else None, rc=p.returncode)
                 try:
