@@ -13,7 +13,6 @@ collisions): β_δ(σ(z)) → 0 far from the obstacle, so being far costs nothin
 """
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -35,17 +34,14 @@ def hockey_stick(z):
 
 
 def schedule(start: float, end: float, stages: int) -> np.ndarray:
-    """Geometric continuation values from ``start`` to ``end`` over ``stages`` stages.
+    """Geometric continuation values from ``start`` to ``end`` over ``stages`` stages:
+    ``start · r^k`` with ``r = (end / start)^(1 / (stages − 1))`` (``numpy.geomspace``; the
+    exponential decay of a learning-rate schedule).
 
-    An ``optax.exponential_decay`` schedule evaluated at the stage index.
-    """
+    NumPy (it equals ``optax.exponential_decay`` at the stage indices to 1e-16): a plan's
+    first trace then needs neither optax's import nor eager XLA compiles."""
     if stages <= 1:
         return np.array([end], dtype=float)
-    import optax  # here, not at the top: a process that loads its compiled plans never needs it
-
-    rate = (end / start) ** (1.0 / (stages - 1))
-    sched = optax.exponential_decay(init_value=start, transition_steps=1, decay_rate=rate)
-    with jax.ensure_compile_time_eval():  # concrete even when called while tracing
-        vals = np.array([float(sched(s)) for s in range(stages)])
-    vals[-1] = end
+    vals = np.geomspace(float(start), float(end), int(stages))
+    vals[0], vals[-1] = start, end
     return vals

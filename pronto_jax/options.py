@@ -40,7 +40,7 @@ class Options:
     Armijo line search: armijo_c (0.4), armijo_beta (0.7), max_backtracks (40).
     Barrier continuation (only for problems with constraints): ``eps`` and
     ``delta`` shrink geometrically from ``*_start`` to ``*_end`` over
-    ``barrier_stages`` stages (an optax exponential-decay schedule), each stage
+    ``barrier_stages`` stages (a geometric sequence, :func:`barrier.schedule`), each stage
     warm-started from the last. The optimum is that of the final ``eps_end``,
     ``delta_end`` barrier problem.
         first_stage: the continuation stage to start from (0, the default: the

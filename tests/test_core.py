@@ -439,3 +439,18 @@ def test_problem_functions_are_jitted_once_each():
     g = NoWeakref()
     assert problem_mod.traced_once(g) is g
     assert problem_mod.traced_once(None) is None
+
+
+@pytest.mark.parametrize("start,end,stages", [(1.0, 1e-3, 4), (0.5, 1e-2, 4), (2.0, 1e-6, 7), (1.0, 1e-3, 2)])
+def test_barrier_schedule_is_optax_exponential_decay(start, end, stages):
+    """The continuation values are optax's exponential decay (an independent implementation)
+    at the stage indices, end points exact; one stage is the final value alone."""
+    import optax
+    from pronto_jax.barrier import schedule
+    rate = (end / start) ** (1.0 / (stages - 1))
+    sched = optax.exponential_decay(init_value=start, transition_steps=1, decay_rate=rate)
+    ref = np.array([float(sched(k)) for k in range(stages)])
+    got = schedule(start, end, stages)
+    np.testing.assert_allclose(got, ref, rtol=1e-14, atol=0)
+    assert got[0] == start and got[-1] == end and np.all(np.diff(got) < 0)
+    assert schedule(start, end, 1).tolist() == [end]
