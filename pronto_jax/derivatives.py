@@ -21,6 +21,7 @@ All are ``vmap``-s over the grid points (no Python loop per step).
 """
 from __future__ import annotations
 
+import functools
 from typing import Callable, NamedTuple, Optional
 
 import jax
@@ -47,6 +48,70 @@ class Discretization(NamedTuple):
     weighted_hessian: Callable  # (Stages, u, t_k, q) -> ∇²(qᵀF)
     raw_cost: Callable  # J without the barrier: (x, u) -> Σ h l + m
     terminal_cost: Callable  # m̃(x, eps, delta): m + ε Σ β_δ(g) (terminal constraints) + b(θ) (free θ bounds)
+    running_grad: Callable  # (x, u, t_k, eps, delta) -> (∇ₓL, ∇ᵤL)
+    running_hessian: Callable  # (xu, t_k, eps, delta) -> ∇²_{(x,u)}(h L)
+
+
+class _ByValue:
+    """A static argument of a ``jax.jit`` that holds arrays (an RK tableau), hashed by value."""
+
+    def __init__(self, value):
+        self.value = value
+        self._key = tuple(np.asarray(v).tobytes() if isinstance(v, np.ndarray) else v for v in value)
+
+    def __hash__(self):
+        return hash(self._key)
+
+    def __eq__(self, other):
+        return isinstance(other, _ByValue) and self._key == other._key
+
+
+def _running_value(x, u, tk, eps, delta, p, l, c, mask):
+    """``L = l + ε Σ_j β_δ(c_j)`` at one grid point (``mask``: hockey stick first)."""
+    val = l(x, u, tk, p)
+    if c is not None:
+        z = c(x, u, tk, p)
+        if any(mask):
+            z = jnp.where(np.asarray(mask, dtype=bool), hockey_stick(z), z)
+        val = val + eps * jnp.sum(barrier(z, delta))
+    return val
+
+
+# The per-step derivatives as jitted functions of the problem's functions (static) and of the
+# step's values: JAX keeps the trace of each for its per-step shapes, so that the solves of a
+# plan (the coarse and the full grid: other N, the same per-step shapes), its verification and
+# the next plan of the same problem reuse it, and only its vmap over the grid is traced again.
+# The derivatives are taken inside (never through a jit boundary), so the batched program is
+# the one the same code without the jits makes (XLA inlines the calls).
+@functools.partial(jax.jit, static_argnames=("f", "tab", "blocks"))
+def _linearize_step(x, u, tk, h, p, *, f, tab, blocks):
+    return discretize.rk_linearize(f, x, u, tk, h, p, tab.value, blocks)
+
+
+@functools.partial(jax.jit, static_argnames=("f", "tab", "blocks"))
+def _weighted_hessian_step(stages, u, tk, q, h, p, *, f, tab, blocks):
+    return discretize.rk_weighted_hessian(f, stages, u, tk, h, p, tab.value, q, blocks)
+
+
+@functools.partial(jax.jit, static_argnames=("l", "c", "mask"))
+def _running_grad_step(x, u, tk, eps, delta, p, *, l, c, mask):
+    return jax.grad(_running_value, argnums=(0, 1))(x, u, tk, eps, delta, p, l, c, mask)
+
+
+@functools.partial(jax.jit, static_argnames=("l", "c", "mask", "n"))
+def _running_hessian_step(xu, tk, h, eps, delta, p, *, l, c, mask, n):
+    return jax.hessian(lambda z: h * _running_value(z[:n], z[n:], tk, eps, delta, p, l, c, mask))(xu)
+
+
+def _per_step(jitted, **static):
+    """The per-step functions ``jitted`` with their static arguments bound; not jitted (their
+    plain Python, ``__wrapped__``) when a static argument cannot be hashed (a user's callable
+    object that defines ``__eq__`` but no ``__hash__``)."""
+    try:
+        hash(tuple(static.values()))
+    except TypeError:
+        return tuple(functools.partial(fn.__wrapped__, **static) for fn in jitted)
+    return tuple(functools.partial(fn, **static) for fn in jitted)
 
 
 def discretization(problem: Problem, integrator="rk4", hockey=()) -> Discretization:
@@ -59,19 +124,13 @@ def discretization(problem: Problem, integrator="rk4", hockey=()) -> Discretizat
     t, h = discretize.grid(problem.T, problem.N)
     tab = discretize.tableau(integrator)
     f, l, m, c = traced_once(problem.dynamics), problem.running_cost, problem.terminal_cost, problem.constraints
-    mask = np.asarray(hockey, dtype=bool)
+    mask = tuple(bool(v) for v in np.asarray(hockey, dtype=bool).ravel())
 
     def step(x, u, tk):
         return discretize.rk_step(f, x, u, tk, h, p, tab)
 
     def running(x, u, tk, eps, delta):
-        val = l(x, u, tk, p)
-        if c is not None:
-            z = c(x, u, tk, p)
-            if mask.any():
-                z = jnp.where(mask, hockey_stick(z), z)
-            val = val + eps * jnp.sum(barrier(z, delta))
-        return val
+        return _running_value(x, u, tk, eps, delta, p, l, c, mask)
 
     def terminal(x):
         return m(x, p)
@@ -94,16 +153,25 @@ def discretization(problem: Problem, integrator="rk4", hockey=()) -> Discretizat
         return h * jnp.sum(jax.vmap(l, (0, 0, 0, None))(x[:-1], u, t[:-1], p)) + terminal(x[-1])
 
     blocks = problem.separable  # static: the separable structure of f (None: dense derivatives)
+    lin, whess = _per_step((_linearize_step, _weighted_hessian_step), f=f, tab=_ByValue(tab), blocks=blocks)
+    rgrad, rhess = _per_step((_running_grad_step, _running_hessian_step), l=l, c=c, mask=mask)
+    n = int(problem.n_states)
 
     def linearize_at(x, u, tk):
-        return discretize.rk_linearize(f, x, u, tk, h, p, tab, blocks)
+        return lin(x, u, tk, h, p)
 
     def weighted_hessian_at(stages, u, tk, q):
-        return discretize.rk_weighted_hessian(f, stages, u, tk, h, p, tab, q, blocks)
+        return whess(stages, u, tk, q, h, p)
+
+    def running_grad(x, u, tk, eps, delta):
+        return rgrad(x, u, tk, eps, delta, p)
+
+    def running_hessian_at(xu, tk, eps, delta):
+        return rhess(xu, tk, h, eps, delta, p, n=n)
 
     raw = None if c is None else (lambda x, u, tk: c(x, u, tk, p))
     return Discretization(t, h, step, running, terminal, cost, raw, linearize_at, weighted_hessian_at, raw_cost,
-                          terminal_cost)
+                          terminal_cost, running_grad, running_hessian_at)
 
 
 class Linearization(NamedTuple):
@@ -125,20 +193,14 @@ def linearize(d: Discretization, x, u) -> Linearization:
 
 def gradients(d: Discretization, x, u, eps, delta) -> Gradients:
     """``h∇ₓL_k``, ``h∇ᵤL_k`` (``k < N``) and ``∇m(x_N)`` at barrier ``eps``, ``delta``."""
-    lx, lu = jax.vmap(jax.grad(d.running, argnums=(0, 1)), (0, 0, 0, None, None))(
-        x[:-1], u, d.t[:-1], eps, delta)
+    lx, lu = jax.vmap(d.running_grad, (0, 0, 0, None, None))(x[:-1], u, d.t[:-1], eps, delta)
     return Gradients(d.h * lx, d.h * lu, jax.grad(d.terminal_cost)(x[-1], eps, delta))
 
 
 def running_hessian(d: Discretization, x, u, eps, delta):
     """``∇²_{(x,u)}(h L_k)`` at every ``k < N``: ``(N, n+m, n+m)``, states first."""
-    n, h = x.shape[-1], d.h
-
-    def running_h(xu, tk):
-        return h * d.running(xu[:n], xu[n:], tk, eps, delta)
-
     xu = jnp.concatenate([x[:-1], u], axis=1)
-    return jax.vmap(jax.hessian(running_h))(xu, d.t[:-1])
+    return jax.vmap(d.running_hessian, (0, 0, None, None))(xu, d.t[:-1], eps, delta)
 
 
 def weighted_hessian(d: Discretization, stages, u, q_next):

@@ -454,3 +454,43 @@ def test_barrier_schedule_is_optax_exponential_decay(start, end, stages):
     np.testing.assert_allclose(got, ref, rtol=1e-14, atol=0)
     assert got[0] == start and got[-1] == end and np.all(np.diff(got) < 0)
     assert schedule(start, end, 1).tolist() == [end]
+
+
+def test_per_step_derivatives_are_traced_once_for_every_grid():
+    """The per-step derivatives (``derivatives._per_step``) are jitted functions of the
+    problem's functions: a solve on another grid (another N, the same per-step shapes) reuses
+    their traces, so the running cost's Python runs fewer times in its trace; a running cost
+    that cannot be hashed (``__eq__`` without ``__hash__``) is used without the jits and gives
+    the same optimum."""
+    from problems import PENDULUM_PARAMS, input_bound, pendulum_f, pendulum_m
+    calls = []
+
+    def l(x, u, t, p):
+        calls.append(1)
+        return p["r"] * u @ u + p["q"] * (x[0] - jnp.pi) ** 2
+
+    class Unhashable:
+        def __eq__(self, other):
+            return isinstance(other, Unhashable)
+
+        __hash__ = None
+
+        def __call__(self, x, u, t, p):
+            return p["r"] * u @ u + p["q"] * (x[0] - jnp.pi) ** 2
+
+    def problem(cost, N):
+        return pj.Problem(pendulum_f, cost, pendulum_m, [0.0, 0.0], 8.0, N, dict(PENDULUM_PARAMS),
+                          constraints=input_bound, n_inputs=1)
+
+    solve = jax.jit(core.solve)
+    counts = []
+    for N in (40, 60):
+        calls.clear()
+        solve.lower(problem(l, N), jnp.zeros((N, 1)))
+        counts.append(len(calls))
+    # The gradient's and the Hessian's traces of l are not run again (without the jits: 6, 5).
+    assert counts[1] <= counts[0] - 2, counts
+    a, b = core.solve(problem(l, 40), jnp.zeros((40, 1))), core.solve(problem(Unhashable(), 40), jnp.zeros((40, 1)))
+    assert bool(a.converged) and bool(b.converged)
+    np.testing.assert_allclose(float(b.cost), float(a.cost), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(b.u), np.asarray(a.u), atol=1e-9)
