@@ -219,6 +219,7 @@ class Pending:
 
 _POOL = None
 _WHEN_BUSY: list = []  # callbacks for the next time XLA takes over (when_busy)
+_SAVES: list = []  # executables being written in the background (flush)
 
 
 def when_busy(callback) -> None:
@@ -337,6 +338,7 @@ def start(fn, args, static, *, background: bool = True, before_trace=None, optio
         STATS["uncacheable"] += 1
     path = os.path.join(folder, key + ".exe") if folder else None
     if path is not None:
+        flush()
         exe = _load(path, args)
         if exe is not None:
             _busy()
@@ -362,10 +364,14 @@ def start(fn, args, static, *, background: bool = True, before_trace=None, optio
                 exe = lowered.compile(compiler_options=dict(options, xla_embed_ir_in_executable=False))
                 if _hits() != hits:
                     save = None
-        if save is not None:
-            _save(save, exe)
         with _LOCK:
             _MEMORY[mem_key] = exe
+        if save is not None:
+            if background:  # written once the caller has it: off the path to its first run
+                with _LOCK:
+                    _SAVES.append(_pool().submit(functools.partial(_save, save, exe)))
+            else:
+                _save(save, exe)
         return exe
 
     out_info = _abstract(lowered.out_info)
@@ -390,6 +396,19 @@ def _memory_key(fn, args, static, options=None):
     shapes = tuple((tuple(a.shape), a.dtype) if hasattr(a, "dtype") else (np.shape(a), jax.numpy.result_type(a))
                    for a in leaves)
     return (fn, tree, shapes, tuple(sorted(static.items())), tuple(sorted((options or {}).items())))
+
+
+def flush() -> None:
+    """Wait for the executables being written to disk: a program compiled in the background is
+    saved after it is handed over (by a compile thread, while the caller runs it), so that the
+    serialisation (0.05-0.13 s of CPU per solve program of Example 1) does not delay its first
+    run.  Lookups on disk wait for them first; the compile threads finish them before the
+    interpreter exits."""
+    with _LOCK:
+        saves = _SAVES[:]
+        _SAVES.clear()
+    for fut in saves:
+        fut.result()
 
 
 def _save(path, exe):

@@ -110,6 +110,7 @@ from pronto_jax.missions.spec import Obstacle
 obs = [Obstacle((20.0, 2.5), 1.0, 0.5), Obstacle((10.0, 3.0), 0.8, 0.5), Obstacle((31.0, -1.0), 0.6, 0.5)]
 n = int(sys.argv[1])
 r = plan.solve_energy(examples.example2(N=150).replace(obstacles=tuple(obs[:n])))
+exec_cache.flush()  # the saves still being written
 print(json.dumps(dict(compile=r.compile_seconds, valid=r.valid, energy=r.total_energy_wh,
                       clearance=r.min_obstacle_clearance_m, wall=time.perf_counter() - t0,
                       stats=exec_cache.STATS)))
@@ -236,6 +237,7 @@ def test_compile_options_are_part_of_the_key_and_reach_xla(tmp_path, monkeypatch
         exec_cache.start(PROG, (x,), dict(k=2), background=False, options={"xla_no_such_option": 1})
     exe, _ = exec_cache.compiled(PROG, (x,), dict(k=2))
     exe0 = exec_cache.start(PROG, (x,), dict(k=2), options=low).result()[0]
+    exec_cache.flush()  # a program compiled in the background is saved after it is handed over
     assert exe0 is not exe and len(os.listdir(tmp_path)) == 2
     expect = np.sin(np.asarray(x)) * 2 + np.cumsum(np.asarray(x))
     np.testing.assert_allclose(np.asarray(exe0(x)), expect, rtol=1e-15)
@@ -350,3 +352,31 @@ def test_freeze_imports():
         assert gc.get_freeze_count() > 1000  # jax, numpy, pronto_jax: left out of collections
     finally:
         gc.unfreeze()
+
+
+def test_background_compiles_are_saved_after_they_are_handed_over(tmp_path, monkeypatch):
+    """A program compiled in the background is written to disk after ``result()`` has it:
+    ``flush()`` waits for the write, and a lookup on disk waits for it too (no second compile)."""
+    import threading
+
+    monkeypatch.setattr(exec_cache, "cache_dir", lambda: str(tmp_path))
+    exec_cache.clear_memory()
+    release = threading.Event()
+    real_save = exec_cache._save
+
+    def slow_save(path, exe):
+        release.wait(30)
+        real_save(path, exe)
+
+    monkeypatch.setattr(exec_cache, "_save", slow_save)
+    x = jnp.linspace(0.0, 1.0, 17)
+    exe, _ = exec_cache.start(PROG, (x,), dict(k=8)).result()
+    assert os.listdir(tmp_path) == []  # handed over, not yet written
+    np.testing.assert_allclose(np.asarray(exe(x)), np.sin(np.asarray(x)) * 8 + np.cumsum(np.asarray(x)), rtol=1e-15)
+    threading.Timer(0.2, release.set).start()
+    exec_cache.clear_memory()
+    n = exec_cache.STATS["compiled"]
+    exec_cache.compiled(PROG, (x,), dict(k=8))  # waits for the write, then loads it
+    assert exec_cache.STATS["compiled"] == n and len(os.listdir(tmp_path)) == 1
+    exec_cache.flush()
+    exec_cache.clear_memory()
