@@ -469,6 +469,13 @@ def prepare_single(programs):
     in threads, all of them at once (about a third less wall time than one program holding
     the solve and the verification, on two cores)."""
     t0 = time.perf_counter()
+    exes = [p.result()[0] for p in start_single(programs)]
+    return (*exes, time.perf_counter() - t0)
+
+
+def start_single(programs) -> list:
+    """Start getting :func:`single_program`'s programs (:func:`prepare_single`): one
+    :class:`pronto_jax.exec_cache.Pending` each, traced in turn while the ones before compile."""
     # diffrax (the verification's) imported and primed while the first program compiles alone:
     # its eager operations wait seconds for XLA's compile threads once two programs compile
     prime = verify.diffrax_ready if any(fn is _check_program for fn, _, _ in programs) else None
@@ -479,26 +486,41 @@ def prepare_single(programs):
         prev = exec_cache.start(fn, args, static, before_trace=prime if len(pending) == 1 else None,
                                 options=program_options(programs, i))
         pending.append(prev)
-    exes = [p.result()[0] for p in pending]
-    return (*exes, time.perf_counter() - t0)
+    return pending
 
 
 def _run_single(programs):
-    """Get the programs of :func:`single_program` and run them;
-    ``(sol, resim, metrics), (compile seconds, run seconds)``."""
-    *exes, compile_s = prepare_single(programs)
+    """Get the programs of :func:`single_program` and run them, each as soon as it is compiled
+    (the coarse solve while the others still compile); ``(sol, resim, metrics), (compile
+    seconds, run seconds)``: the run seconds are the programs' runs, the compile seconds the
+    rest of the wall time until the last program was there."""
+    t0 = time.perf_counter()
+    pending = start_single(programs)
     (_, args0, _), (_, (prob, _), _) = programs[0], programs[-1]
-    t1 = time.perf_counter()
-    sol = exes[0](*args0)
+    run_s = 0.0
+
+    def run(p, *args):
+        nonlocal run_s
+        exe = p.result()[0]
+        t = time.perf_counter()
+        out = jax.block_until_ready(exe(*args))
+        run_s += time.perf_counter() - t
+        return out
+
+    sol = run(pending[0], *args0)
     coarse_it = 0
-    for exe, (_, args, _) in zip(exes[1:-1], programs[1:-1]):  # the full-grid solve from the coarse one
+    for p, (_, args, _) in zip(pending[1:-1], programs[1:-1]):  # the full-grid solve from the coarse one
         coarse_it += sol.iterations
-        sol = exe(prob, sol, *args[2:])
-    resim, mt = exes[-1](prob, sol)
+        sol = run(p, prob, sol, *args[2:])
+    last = pending[-1].result()[0]
+    compile_s = time.perf_counter() - t0 - run_s
+    t1 = time.perf_counter()
+    resim, mt = last(prob, sol)
     jax.block_until_ready(mt)
-    if len(exes) > 2:
+    run_s += time.perf_counter() - t1
+    if len(pending) > 2:
         mt = dict(mt, coarse_iterations=coarse_it)
-    return (sol, resim, mt), (compile_s, time.perf_counter() - t1)
+    return (sol, resim, mt), (compile_s, run_s)
 
 
 def batch_program(mission: Mission, Ts, *, x0=None, goals=None, objective: str = "time", search: bool = True):
