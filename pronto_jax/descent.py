@@ -158,7 +158,10 @@ def descent_direction(A, B, W, WN, hlx, hlu, mx, hQr, hRr, Pr1, Wl=None, mu=1e-2
                                   jnp.where(kind == DirectionKind.GAUSS_NEWTON, WN + Pr1, Pr1)))
         return lq_direction(A, B, Wt[:, :n, :n], Wt[:, :n, n:], Wt[:, n:, n:], hlx, hlu, mx, WNt)
 
-    return first_usable(solve_lq, mu)
+    N, m = A.shape[0], B.shape[-1]
+    none = Direction(jnp.zeros((N + 1, n), W.dtype), jnp.zeros((N, m), W.dtype), jnp.zeros((), W.dtype),
+                     jnp.array(False))
+    return first_usable(solve_lq, mu, none)
 
 
 def tier(attempt, mu):
@@ -172,9 +175,12 @@ def tier(attempt, mu):
     return kind, shift
 
 
-def first_usable(solve_lq, mu):
+def first_usable(solve_lq, mu, none=None):
     """The first tier whose direction ``solve_lq(attempt)`` is a descent direction (every
-    ``Quu`` positive definite, a finite negative slope); ``(direction, kind, shift)``."""
+    ``Quu`` positive definite, a finite negative slope); ``(direction, kind, shift)``.
+    ``none``: a direction of ``solve_lq``'s shapes to start the loop with (its values are never
+    used); by default zeros of the shapes ``jax.eval_shape`` finds, which traces the LQ solve
+    once more."""
 
     def usable(d):
         return d.ok & (d.slope < 0) & jnp.isfinite(d.slope)
@@ -190,8 +196,9 @@ def first_usable(solve_lq, mu):
         return attempt + 1, solve_lq(attempt + 1)
 
     # attempt −1 holds no direction: the loop's body is the one LQ solve of the program
-    shapes = jax.eval_shape(solve_lq, jnp.array(0))
-    none = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
+    if none is None:
+        shapes = jax.eval_shape(solve_lq, jnp.array(0))
+        none = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
     attempt, direction = jax.lax.while_loop(cond, body, (jnp.array(-1), none))
     kind, shift = tier(attempt, mu)
     return direction, kind, shift
