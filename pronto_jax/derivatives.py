@@ -57,7 +57,7 @@ class _ByValue:
 
     def __init__(self, value):
         self.value = value
-        self._key = tuple(np.asarray(v).tobytes() if isinstance(v, np.ndarray) else v for v in value)
+        self._key = tuple((v.shape, v.dtype.str, v.tobytes()) if isinstance(v, np.ndarray) else v for v in value)
 
     def __hash__(self):
         return hash(self._key)

@@ -494,3 +494,16 @@ def test_per_step_derivatives_are_traced_once_for_every_grid():
     assert bool(a.converged) and bool(b.converged)
     np.testing.assert_allclose(float(b.cost), float(a.cost), rtol=1e-12)
     np.testing.assert_allclose(np.asarray(b.u), np.asarray(a.u), atol=1e-9)
+
+
+def test_tableau_static_argument_is_keyed_by_value():
+    """The RK tableau, a static argument of the per-step jits, is equal by value (the same
+    tableau built twice shares their traces) and differs for another tableau."""
+    from pronto_jax import discretize
+    rk4 = discretize.tableau("rk4")
+    copy = discretize.Tableau(*(np.array(v, copy=True) if isinstance(v, np.ndarray) else v for v in rk4))
+    a, b = derivatives._ByValue(rk4), derivatives._ByValue(copy)
+    assert copy.a is not rk4.a
+    assert a == b and hash(a) == hash(b)
+    assert a != derivatives._ByValue(discretize.tableau("heun"))
+    assert a != derivatives._ByValue(discretize.tableau("euler"))
