@@ -42,6 +42,4 @@ def schedule(start: float, end: float, stages: int) -> np.ndarray:
     first trace then needs neither optax's import nor eager XLA compiles."""
     if stages <= 1:
         return np.array([end], dtype=float)
-    vals = np.geomspace(float(start), float(end), int(stages))
-    vals[0], vals[-1] = start, end
-    return vals
+    return np.geomspace(float(start), float(end), int(stages))  # its end points exactly start, end

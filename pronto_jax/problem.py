@@ -98,7 +98,8 @@ def traced_once(fn):
     second solve program of a plan traces in two thirds of the time, and XLA inlines the calls.
     Only the dynamics: the costs and constraints wrapped alike made Examples 2 and 3 solve 5-7 %
     slower warm (more of their intermediate values kept for the derivatives), for little
-    tracing saved.  :meth:`Problem.check_shapes` evaluates the dynamics through it too, so
+    tracing saved; their per-step derivatives are jitted whole instead
+    (``derivatives._per_step``).  :meth:`Problem.check_shapes` evaluates the dynamics through it too, so
     that check's trace is the solve's.  A function that cannot be weakly referenced is left as
     it is.
     """

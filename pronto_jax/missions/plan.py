@@ -512,12 +512,9 @@ def _run_single(programs):
     for p, (_, args, _) in zip(pending[1:-1], programs[1:-1]):  # the full-grid solve from the coarse one
         coarse_it += sol.iterations
         sol = run(p, prob, sol, *args[2:])
-    last = pending[-1].result()[0]
+    pending[-1].result()  # the last program there: the rest is running
     compile_s = time.perf_counter() - t0 - run_s
-    t1 = time.perf_counter()
-    resim, mt = last(prob, sol)
-    jax.block_until_ready(mt)
-    run_s += time.perf_counter() - t1
+    resim, mt = run(pending[-1], prob, sol)
     if len(pending) > 2:
         mt = dict(mt, coarse_iterations=coarse_it)
     return (sol, resim, mt), (compile_s, run_s)
