@@ -381,6 +381,25 @@ def start(fn, args, static, *, background: bool = True, before_trace=None, optio
     return Pending(t0, out_info, exe=work())
 
 
+def ready(fn, args, static, options=None) -> bool:
+    """Whether :func:`start` would get ``fn`` for ``args`` without compiling it: compiled in
+    this process, or saved on disk (a file of its key; nothing is loaded or traced here)."""
+    options = dict(options or {})
+    try:
+        key = key_of(fn, args, static, options)
+    except Uncacheable:
+        key = None
+    mem_key = key if key is not None else _memory_key(fn, args, static, options)
+    with _LOCK:
+        if mem_key in _MEMORY:
+            return True
+    folder = cache_dir() if key is not None else None
+    if folder is None:
+        return False
+    flush()  # a save in flight is a program on disk a moment later
+    return os.path.exists(os.path.join(folder, key + ".exe"))
+
+
 def compiled(fn, args, static):
     """``(executable, seconds)``: ``fn`` (a ``jax.jit`` function) ahead-of-time compiled for
     ``args`` with the static keyword arguments ``static``.

@@ -23,7 +23,8 @@ OBJECTIVES = ("energy", "time")
 class Program(NamedTuple):
     """What one mission shape compiles: a label and either a ``(jitted function, args,
     static args)`` triple or, for a single plan, :func:`pronto_jax.missions.plan.single_program`'s
-    list of two (solve, verification)."""
+    list (solve and verification, after a coarse solve for a minimum-energy plan: the warm
+    plans of a shape warmed up take the coarse-to-fine start)."""
 
     label: str
     fn: Callable  # None for a single plan's pair (in ``chain``)
@@ -103,7 +104,8 @@ def programs(vehicles: Iterable[int] = (1, 2, 3), obstacles: Iterable[int] = (0,
             label += f" (batch of {batch})"
         else:
             build.check_memory(m)
-            out.append(Program(label, None, (), {}, plan.single_program(m, m.T, objective=obj, search=obj == "time")))
+            out.append(Program(label, None, (), {}, plan.single_program(m, m.T, objective=obj, search=obj == "time",
+                                                                        coarse=True if obj == "energy" else None)))
             continue
         out.append(Program(label, fn, args, static))
     return out

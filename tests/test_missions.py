@@ -156,18 +156,20 @@ def test_coarse_factor_is_the_largest_that_leaves_80_steps():
         with_coarse(500, 0)
 
 
-@pytest.mark.slow  # the full-grid solve's program of its own
-def test_example1_energy_without_the_coarse_start_is_the_same_plan(ex1_energy):
-    import dataclasses
-
-    m = ex1_energy.mission  # the default tuning: a coarse start at N/5
-    assert ex1_energy.iterations > int(ex1_energy.solution.iterations)  # the coarse solve's are counted
-    res = solve_energy(dataclasses.replace(m, tuning=dataclasses.replace(m.tuning, coarse=1)), 33.0)
-    assert res.valid and res.converged
+@pytest.mark.slow  # the coarse start's two programs of their own
+def test_example1_energy_with_and_without_the_coarse_start_is_the_same_plan(ex1_energy):
+    m = ex1_energy.mission  # the default tuning: a coarse start at N/5 once it is compiled
+    fine = solve_energy(m, 33.0, coarse=True)
+    direct = solve_energy(m, 33.0, coarse=False)
+    assert fine.valid and fine.converged and direct.valid and direct.converged
+    assert fine.iterations > int(fine.solution.iterations)  # the coarse solve's are counted
+    assert direct.iterations == int(direct.solution.iterations)
     # the same optimum of the same full-grid problem, to the solver's tolerance
-    assert float(res.solution.cost) == pytest.approx(float(ex1_energy.solution.cost), rel=1e-8)
+    assert float(direct.solution.cost) == pytest.approx(float(fine.solution.cost), rel=1e-8)
     # inputs within 0.05 rps (of 75): the last seconds' inputs barely change the cost
-    np.testing.assert_allclose(res.u, ex1_energy.u, atol=0.05)
-    np.testing.assert_allclose(res.energy_wh, ex1_energy.energy_wh, rtol=1e-6)
+    np.testing.assert_allclose(direct.u, fine.u, atol=0.05)
+    np.testing.assert_allclose(direct.energy_wh, fine.energy_wh, rtol=1e-6)
     # from the coarse optimum the full grid only polishes
-    assert int(res.solution.iterations) == res.iterations > int(ex1_energy.solution.iterations)
+    assert int(direct.solution.iterations) > int(fine.solution.iterations)
+    # the default plan is one of the two, to the last digit (which one: this run's cache)
+    assert any(np.array_equal(ex1_energy.x, r.x) for r in (fine, direct))

@@ -253,7 +253,7 @@ def test_program_options_of_a_plan():
     assert jax.default_backend() == "cpu"
     assert 2 <= plan.codegen_parts() <= 8 and plan.codegen_parts() <= max(2, os.cpu_count())
     cores = {"xla_cpu_parallel_codegen_split_count": plan.codegen_parts()}
-    three = plan.single_program(examples.example1("energy", T=33.0), 33.0)
+    three = plan.single_program(examples.example1("energy", T=33.0), 33.0, coarse=True)
     assert [fn for fn, _, _ in three] == [plan._solve_program, plan._refine_program, plan._check_program]
     assert [plan.program_options(three, i) for i in range(3)] == [{}, cores, plan.CHECK_CPU_OPTIONS]
     two = plan.single_program(examples.example1("time"), 20.0, objective="time", search=True)

@@ -34,9 +34,9 @@ def test_warmup_programs_are_the_missions_programs():
                             strategy="bisect")
     assert len(progs) == 2
     ex1 = examples.example1("energy", T=33.0)
-    assert _chain_key(plan.single_program(ex1, 33.0)) == _key(progs[0])
+    assert _chain_key(plan.single_program(ex1, 33.0, coarse=True)) == _key(progs[0])
     three = ex1.replace(obstacles=(Obstacle((20, 2.5), 1, 0.5), Obstacle((10, 3), 1, 0.5), Obstacle((30, 3), 1, 0.5)))
-    assert _chain_key(plan.single_program(three, 33.0)) == _key(progs[1])
+    assert _chain_key(plan.single_program(three, 33.0, coarse=True)) == _key(progs[1])
     # the minimum-time search's steps are another program (capped iterations)
     t = warmup.programs(vehicles=[1], obstacles=[0], N=500, currents=["shear_tanh"], objectives=["time"],
                         strategy="bisect")[0]
@@ -94,3 +94,37 @@ def test_warm_compiles_then_finds(tmp_path, monkeypatch):
     exec_cache.clear_memory()
     assert (c1["compiled"], c1["cached"], c2["compiled"], c2["cached"]) == (1, 0, 0, 1)
     assert seen == [(1, 1, "small")]
+
+
+def test_a_plan_takes_the_coarse_start_once_its_coarse_solve_is_compiled(tmp_path, monkeypatch):
+    """With an empty cache a plan compiles two programs (the full grid from its guess and the
+    verification), not three; once the coarse solve's program is on disk, as `pronto-jax
+    warmup` leaves it, or in this process, the same call takes the coarse-to-fine start; and
+    ``coarse`` overrides that either way.  Decided from the cache alone (nothing compiled here:
+    a file of the coarse program's key stands for its saved executable)."""
+    monkeypatch.setattr(exec_cache, "cache_dir", lambda: str(tmp_path))
+    exec_cache.clear_memory()
+    ex1 = examples.example1("energy", T=33.0)
+    names = lambda chain: [fn.__name__ for fn, _, _ in chain]  # noqa: E731
+    assert names(plan.single_program(ex1, 33.0)) == ["_solve_program", "_check_program"]
+    full = plan.single_program(ex1, 33.0, coarse=True)
+    assert names(full) == ["_solve_program", "_refine_program", "_check_program"]
+    assert full[0][1][0].N == 100 and not plan.coarse_ready(full)
+    assert names(plan.single_program(ex1, 33.0, coarse=False)) == ["_solve_program", "_check_program"]
+    # the warm-up's program for this shape is that chain, and its coarse solve is what is checked
+    warm = warmup.programs(vehicles=[1], obstacles=[0], N=500, currents=["shear_tanh"], objectives=["energy"])[0]
+    assert _key(warm) == _chain_key(full)
+    fn, args, static = full[0]
+    (tmp_path / (exec_cache.key_of(fn, args, static, plan.program_options(full, 0)) + ".exe")).write_bytes(b"")
+    assert plan.coarse_ready(full)
+    assert _chain_key(plan.single_program(ex1, 33.0)) == _chain_key(full)
+    assert names(plan.single_program(ex1, 33.0, coarse=False)) == ["_solve_program", "_check_program"]
+    # a grid too short for a coarse start, or a search's step, solves on the full grid anyway
+    assert len(plan.single_program(examples.example1("energy", N=100), 33.0, coarse=True)) == 2
+    # in this process: the memory of compiled programs counts as well
+    monkeypatch.setattr(exec_cache, "cache_dir", lambda: None)
+    assert not plan.coarse_ready(full)
+    monkeypatch.setitem(exec_cache._MEMORY, exec_cache.key_of(fn, args, static, {}), object())
+    assert plan.coarse_ready(full)
+    with pytest.raises(ValueError, match="coarse"):
+        plan.single_program(ex1, 33.0, coarse="yes")

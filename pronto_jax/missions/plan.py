@@ -403,26 +403,50 @@ def _compiled(fn, args, static):
 
 
 def single_program(mission: Mission, T: float, *, x0=None, goals=None, guess=None, objective: str = "energy",
-                   search: bool = False):
+                   search: bool = False, coarse: Optional[bool] = None):
     """The programs of one plan of ``mission`` at ``T``, each ``(program, args, static)``: the
-    solve and the verification, and before them, for a plan that is not a search's
-    (``search=False``) on a grid long enough (:func:`build.coarse_factor`), the coarse solve
+    solve and the verification, and before them, with a coarse-to-fine start, the coarse solve
     (the solve is then :func:`pronto_jax.solver.refine` of its solution).  A program after the
     first takes ``(problem, the previous program's output)``; its ``args`` hold ``None`` there
     (:func:`prepare_single` fills in the shapes).  What :func:`solve_energy` (``search=False``)
-    and each step of a bisection (``search=True``) compile, and ``pronto-jax warmup`` compiles
-    ahead of time."""
+    and each step of a bisection (``search=True``) compile.
+
+    ``coarse``: the coarse-to-fine start, for a plan that is not a search's on a grid long
+    enough for it (:func:`build.coarse_factor`).  ``True``: always (``pronto-jax warmup``
+    compiles these programs); ``False``: never, the full grid from the guess; ``None`` (the
+    default): once its programs are compiled, in this process or on disk
+    (:func:`coarse_ready`), and the full grid from the guess until then.  The coarse start
+    makes a warm solve faster (Example 1 energy 0.18 against 0.31 s on the 2-core benchmark
+    machine) but costs a third program to compile, the coarse solve (a cold start of 15-16 s
+    against 10.5-11 s there): the first plan of a mission's shape in a fresh process, with an
+    empty cache, is not kept waiting for a program that only its later solves would gain from.
+    Both starts reach the full grid's optimum to the solver's tolerance (``Options.tol``:
+    Example 1's energy to 2e-7), not to the last digit.
+    """
+    if coarse is not None and not isinstance(coarse, bool):
+        raise ValueError(f"coarse: expected None, True or False, got {coarse!r}")
     st = build.structure_of(mission)
     prob = build.build_problem(mission, T, x0=x0, objective=objective, goals=goals)
     g = build.guess(mission, T, x0=x0, goals=goals) if guess is None else guess
     opts = build.options(mission, search=search)
-    c = 1 if search or not isinstance(g, tuple) else build.coarse_factor(mission, T=T, x0=x0, goals=goals)
+    c = 1 if search or not isinstance(g, tuple) or coarse is False \
+        else build.coarse_factor(mission, T=T, x0=x0, goals=goals)
     check = (_check_program, (prob, None), dict(structure=st))
+    direct = [(_solve_program, (prob, g), dict(options=opts)), check]
     if c == 1:
-        return [(_solve_program, (prob, g), dict(options=opts)), check]
+        return direct
     pc, gc = solver.coarse_problem(prob, g, c)
-    return [(_solve_program, (pc, gc), dict(options=solver.coarse_options(opts))),
-            (_refine_program, (prob, None, g), dict(options=opts)), check]
+    chain = [(_solve_program, (pc, gc), dict(options=solver.coarse_options(opts))),
+             (_refine_program, (prob, None, g), dict(options=opts)), check]
+    return chain if coarse or coarse_ready(chain) else direct
+
+
+def coarse_ready(programs) -> bool:
+    """Whether a coarse-to-fine plan's first program, the coarse solve, is compiled: in this
+    process or on disk (:func:`pronto_jax.exec_cache.ready`; its full-grid solve compiled with
+    it).  Checked before anything is traced, so a plan decides its start from the cache alone."""
+    fn, args, static = programs[0]
+    return exec_cache.ready(fn, args, static, options=program_options(programs, 0))
 
 
 #: XLA options of the verification on the CPU: no LLVM optimisation.  It runs once per plan,
@@ -530,10 +554,15 @@ def batch_program(mission: Mission, Ts, *, x0=None, goals=None, objective: str =
 
 
 def solve_energy(mission: Mission, T: Optional[float] = None, *, x0=None, goals=None, guess=None,
-                 objective: str = "energy") -> MissionResult:
-    """Minimum energy at the final time ``T`` (default ``mission.T``), verified."""
+                 objective: str = "energy", coarse: Optional[bool] = None) -> MissionResult:
+    """Minimum energy at the final time ``T`` (default ``mission.T``), verified.
+
+    ``coarse``: the coarse-to-fine start (:func:`single_program`): ``None`` (default) once
+    its programs are compiled (``pronto-jax warmup``, or an earlier plan with ``coarse=True``),
+    ``True`` always, ``False`` never."""
     T = check_number("T", mission.T if T is None else T, positive=True)
-    out, timing = _run_single(single_program(mission, T, x0=x0, goals=goals, guess=guess, objective=objective))
+    out, timing = _run_single(single_program(mission, T, x0=x0, goals=goals, guess=guess, objective=objective,
+                                             coarse=coarse))
     return _result(mission, objective, T, *out, timing=timing)
 
 
