@@ -269,9 +269,12 @@ class Tuning:
     at least 80 coarse steps with a step within half the RK4 stability limit, and the full
     grid starts from that optimum at the last barrier stage (from its own guess if the
     coarse solve did not converge).  Each solve is faster once compiled, for one more program to compile
-    and load (BENCHMARKS.md, "Coarse-to-fine plans"); the optimum is the full grid's, to the
-    solver's tolerance.  Grids too short for it (N < 160), minimum-time searches and
-    multi-starts (which have their own coarse grid) solve on the full grid from the start.
+    and load (BENCHMARKS.md, "Coarse-to-fine plans"), so a plan takes it once that program is
+    compiled (``pronto-jax warmup``, ``plan.solve_energy(coarse=True)``) and solves on the full
+    grid from its guess until then (:func:`pronto_jax.missions.plan.single_program`); the
+    optimum is the full grid's, to the solver's tolerance.  Grids too short for it (N < 160),
+    minimum-time searches and multi-starts (which have their own coarse grid) solve on the
+    full grid from the start.
     """
 
     terminal_position: float = 100.0
