@@ -77,7 +77,8 @@ def targets(res) -> list:
         add("compile", "compile < 5 s (Example 1 energy, cold cache)", c, c < 5.0,
             f"jit(pj.solve).lower().compile() at N={ex1['N']}; "
             + (f"Options(coarse={ex1['solvers']['pronto']['extra']['coarse']}): the coarse and the full-grid solve in "
-               f"one program (a mission compiles them as two, at once); "
+               f"one program (a mission compiles them as two once warmed up; its first plan compiles the full-grid "
+               f"solve alone, the pronto-full-grid row); "
                if ex1['solvers']['pronto']['extra'].get('coarse') else "")
             + f"{'shared with an earlier compile' if ex1['solvers']['pronto']['extra'].get('compile_shared') else 'cold'}")
     else:

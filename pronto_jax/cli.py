@@ -740,7 +740,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "of compiling (10-20 s each on a small CPU).  Nothing is solved.  A shape is "
                                    "the number of vehicles, the obstacle bucket (2-4 obstacles share one "
                                    "program, 5-8 the next, ...), the current's kind, N and the objective, with "
-                                   "the default tuning; a mission with its own [tuning] compiles its own.",
+                                   "the default tuning; a mission with its own [tuning] compiles its own.  A "
+                                   "minimum-energy plan's programs include its coarse-to-fine start, which plans "
+                                   "take once it is compiled: faster warm solves.",
                        epilog="examples:\n  pronto-jax warmup\n  pronto-jax warmup --vehicles 1 --obstacles 0 "
                               "--currents shear_tanh --objectives energy   (Example 1)\n"
                               "  pronto-jax warmup --vehicles 2 3 --obstacles 4 8 --N 300\n\n"
