@@ -416,9 +416,9 @@ def single_program(mission: Mission, T: float, *, x0=None, goals=None, guess=Non
     compiles these programs); ``False``: never, the full grid from the guess; ``None`` (the
     default): once its programs are compiled, in this process or on disk
     (:func:`coarse_ready`), and the full grid from the guess until then.  The coarse start
-    makes a warm solve faster (Example 1 energy 0.08 against 0.24 s on the 2-core benchmark
-    machine) but costs a third program to compile, the coarse solve (a cold start to the plot of
-    9.3-10.5 s against 6.8-8.9 s there): the first plan of a mission's shape in a fresh process,
+    makes Example 1's warm solve faster (0.11 against 0.30 s on the 2-core benchmark machine)
+    but costs a third program to compile, the coarse solve (a cold start to the plot of 10.3-11.2 s
+    against 7.0-7.8 s there): the first plan of a mission's shape in a fresh process,
     with an empty cache, is not kept waiting for a program that only its later solves gain from.
     Both starts reach the full grid's optimum to the solver's tolerance (``Options.tol``:
     Example 1's energy to 2e-7), not to the last digit.
