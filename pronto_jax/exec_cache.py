@@ -31,8 +31,9 @@ compile option at its default value that only changes JAX's cache key, and then 
 A program saved here is not written to JAX's cache as well (JAX's cache is still read).
 
 Tracing pauses Python's garbage collector (:func:`collector_paused`), and programs started
-in the background compile three at once (a plan's coarse solve, full-grid solve and
-verification; :func:`pronto_jax.missions.plan.prepare_single`), each with its own XLA options
+in the background compile up to three at once (a plan's solve and verification, and its coarse
+solve before them once that is compiled somewhere: :func:`pronto_jax.missions.plan.single_program`,
+:func:`ready`; :func:`pronto_jax.missions.plan.prepare_single`), each with its own XLA options
 (``start(options=)``, part of the key).  :func:`when_busy` tells a caller when the interpreter
 starts waiting for XLA, so that other work can wait for that moment.
 """

@@ -25,7 +25,7 @@ def run(out: str) -> int:
     mission = examples.example1("energy", T=33.0)
     print("Example 1: one Medusa in the shear current V_c = (-0.8 tanh y, 0) m/s,")
     print(f"  (40, 0, pi) -> (0, 0, pi), minimum energy at T = {mission.T:g} s, N = {mission.N} steps")
-    print("  compiling and solving (about 20 s the first time; the XLA cache makes repeats fast) ...", flush=True)
+    print("  compiling and solving (7-15 s the first time on a 2-core CPU; the cache on disk makes repeats fast) ...", flush=True)
     t0 = time.perf_counter()
     plotting = import_in_background("pronto_jax.plot")
     res = solve_mission(mission)
