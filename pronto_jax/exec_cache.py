@@ -322,11 +322,7 @@ def start(fn, args, static, *, background: bool = True, before_trace=None, optio
     compiler options of this program (part of its key).  See :func:`compiled`."""
     t0 = time.perf_counter()
     options = dict(options or {})
-    try:
-        key = key_of(fn, args, static, options)
-    except Uncacheable:
-        key = None
-    mem_key = key if key is not None else _memory_key(fn, args, static, options)
+    key, mem_key = _keys(fn, args, static, options)
     with _LOCK:
         exe = _MEMORY.get(mem_key)
     if exe is not None:
@@ -385,12 +381,7 @@ def start(fn, args, static, *, background: bool = True, before_trace=None, optio
 def ready(fn, args, static, options=None) -> bool:
     """Whether :func:`start` would get ``fn`` for ``args`` without compiling it: compiled in
     this process, or saved on disk (a file of its key; nothing is loaded or traced here)."""
-    options = dict(options or {})
-    try:
-        key = key_of(fn, args, static, options)
-    except Uncacheable:
-        key = None
-    mem_key = key if key is not None else _memory_key(fn, args, static, options)
+    key, mem_key = _keys(fn, args, static, dict(options or {}))
     with _LOCK:
         if mem_key in _MEMORY:
             return True
@@ -409,6 +400,16 @@ def compiled(fn, args, static):
     is the time spent here: 0 from memory, loading from disk, else tracing + compiling.
     """
     return start(fn, args, static, background=False).result()
+
+
+def _keys(fn, args, static, options):
+    """``(disk key or None when uncacheable, this process's key)`` of a program (:func:`start`,
+    :func:`ready`)."""
+    try:
+        key = key_of(fn, args, static, options)
+    except Uncacheable:
+        key = None
+    return key, (key if key is not None else _memory_key(fn, args, static, options))
 
 
 def _memory_key(fn, args, static, options=None):
