@@ -22,9 +22,21 @@ structure).  Anything else (a user's own current field or cost, an object withou
 stable description) makes the program uncacheable here: it is traced as before (JAX's
 persistent cache still saves its XLA compile).
 
-Entries are pickles of JAX's own executable serialisation: like JAX's cache, the folder
-must be trusted (it is the user's own cache folder, ``PRONTO_JAX_CACHE``).  An entry that
-cannot be read is deleted and the program compiled again.  Executables that JAX itself
+Entries hold JAX's own executable serialisation, with what it was compiled with (the
+versions, the machine, the XLA options: :func:`_environment`), its key, the custom-call
+targets it calls into, and a SHA-256 of the whole entry (checked before anything in it is
+read).  An entry is loaded only when all of that matches what loads it; one that is
+truncated, corrupted, of another format or from another jax, jaxlib or machine is deleted
+and its program compiled again, with one line on stderr (:func:`_load`).  Like JAX's cache,
+the folder must be trusted (it is the user's own cache folder, ``PRONTO_JAX_CACHE``).
+
+A loaded executable's custom calls must find their run-time ready.  jaxlib's CPU LAPACK
+kernels (``lapack_dpotrf_ffi``, ``lapack_dtrsm_ffi``: the Cholesky factorisation and solves
+of more than :data:`pronto_jax.linalg.CHOLESKY_FUSE_MAX` inputs, i.e. fleets of three
+vehicles and more) look up SciPy's LAPACK only when a program using them is *lowered*
+(``jaxlib.lapack.prepare_lapack_call``); a process that loads such a program without
+lowering one called a null function pointer (a segmentation fault on the second run of
+every fleet mission, with jax/jaxlib 0.10.2).  :func:`_runtime_ready` sets them up first.  Executables that JAX itself
 loaded from its persistent cache are not re-serialised (this jaxlib's CPU client drops
 their kernels when serialising them again); such a program is compiled once more, with a
 compile option at its default value that only changes JAX's cache key, and then saved.
@@ -48,6 +60,8 @@ import hashlib
 import os
 import pickle
 import platform
+import re
+import sys
 import threading
 import time
 
@@ -55,7 +69,10 @@ import jax
 import numpy as np
 
 #: Bumped when the entry format changes.
-FORMAT = 1
+FORMAT = 2
+#: The first bytes of an entry; then the SHA-256 of the rest, then the rest (a pickle).
+MAGIC = b"PRONTO-EXE\n"
+_DIGEST = hashlib.sha256().digest_size
 SUBDIR = "pronto-executables"
 
 _LOCK = threading.Lock()
@@ -366,9 +383,9 @@ def start(fn, args, static, *, background: bool = True, before_trace=None, optio
         if save is not None:
             if background:  # written once the caller has it: off the path to its first run
                 with _LOCK:
-                    _SAVES.append(_pool().submit(functools.partial(_save, save, exe)))
+                    _SAVES.append(_pool().submit(functools.partial(_save, save, exe, key)))
             else:
-                _save(save, exe)
+                _save(save, exe, key)
         return exe
 
     out_info = _abstract(lowered.out_info)
@@ -432,40 +449,98 @@ def flush() -> None:
         fut.result()
 
 
-def _save(path, exe):
+def _targets(exe) -> list:
+    """The custom-call targets an executable calls (its optimised HLO's), sorted."""
+    try:
+        return sorted(set(re.findall(r'custom_call_target="([^"]+)"', exe.as_text())))
+    except Exception:  # an executable without HLO text: treated as calling into anything
+        return ["unknown"]
+
+
+def _save(path, exe, key=None):
     from jax.experimental import serialize_executable
 
     from .io import atomic_path
 
     try:
         payload, _, out_tree = serialize_executable.serialize(exe)
-        blob = pickle.dumps(dict(format=FORMAT, payload=payload, out_tree=out_tree), protocol=pickle.HIGHEST_PROTOCOL)
+        entry = dict(format=FORMAT, environment=_environment(), key=key or os.path.basename(path)[:-4],
+                     targets=_targets(exe), payload=payload, out_tree=out_tree)
+        body = pickle.dumps(entry, protocol=pickle.HIGHEST_PROTOCOL)
         os.makedirs(os.path.dirname(path), exist_ok=True)
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as fh:
-                fh.write(blob)
+                fh.write(MAGIC + hashlib.sha256(body).digest() + body)
         STATS["saved"] += 1
     except Exception:  # a full disk, an unwritable folder, an executable that cannot be serialised
         pass
 
 
+_RUNTIME = {"lapack": False}
+
+
+def _runtime_ready(targets) -> None:
+    """Set up the run-time of the custom calls ``targets`` before a loaded executable runs:
+    jaxlib's CPU LAPACK kernels find SciPy's LAPACK only when a program calling them is lowered
+    (see the module docstring).  0.1 s, once a process, and only for programs that need it."""
+    if _RUNTIME["lapack"] or not any(t.startswith("lapack_") or t == "unknown" for t in targets):
+        return
+    try:
+        from jax._src.lax import linalg as _linalg
+
+        _linalg.initialize_lapack()
+    except (ImportError, AttributeError):  # another jax: lowering a Cholesky does the same
+        import jax.numpy as jnp
+
+        jax.jit(jnp.linalg.cholesky).lower(jax.ShapeDtypeStruct((2, 2), jnp.float64))
+    _RUNTIME["lapack"] = True
+
+
+class _Rejected(Exception):
+    """A cache entry that must not be loaded (why, in words)."""
+
+
+def _read_entry(path) -> dict:
+    """The entry at ``path``, checked against this process (raises :class:`_Rejected`, or
+    ``FileNotFoundError``)."""
+    with open(path, "rb") as fh:
+        blob = fh.read()
+    if not blob.startswith(MAGIC):
+        raise _Rejected("not an entry of this format")
+    digest, body = blob[len(MAGIC):len(MAGIC) + _DIGEST], blob[len(MAGIC) + _DIGEST:]
+    if len(digest) != _DIGEST or hashlib.sha256(body).digest() != digest:
+        raise _Rejected("truncated or corrupted (its checksum does not match)")
+    try:
+        entry = pickle.loads(body)
+    except Exception as e:
+        raise _Rejected(f"unreadable ({type(e).__name__})") from None
+    if not isinstance(entry, dict) or entry.get("format") != FORMAT:
+        raise _Rejected("of another entry format")
+    if entry.get("key") != os.path.basename(path)[:-4]:
+        raise _Rejected("saved under another program's key")
+    theirs, ours = str(entry.get("environment", "")).split("|"), _environment().split("|")
+    if theirs != ours:
+        diff = [f"{a} (here {b})" for a, b in zip(theirs, ours) if a != b] or ["another environment"]
+        raise _Rejected("compiled with " + ", ".join(d if len(d) < 80 else d[:77] + "..." for d in diff[:2]))
+    return entry
+
+
 def _load(path, args):
+    """The executable saved at ``path``, or None: not there, or rejected (deleted, with one
+    line on stderr, so that its program is compiled and saved again)."""
     from jax.experimental import serialize_executable
 
     try:
-        with open(path, "rb") as fh:
-            entry = pickle.loads(fh.read())
-    except FileNotFoundError:
-        return None
-    except Exception:
-        _discard(path)
-        return None
-    try:
-        if entry.get("format") != FORMAT:
-            raise ValueError("format")
+        entry = _read_entry(path)
+        _runtime_ready(entry.get("targets", ["unknown"]))
         in_tree = jax.tree.structure((tuple(args), {}))
         return serialize_executable.deserialize_and_load(entry["payload"], in_tree, entry["out_tree"])
-    except Exception:
+    except FileNotFoundError:
+        return None
+    except Exception as e:
+        why = str(e) if isinstance(e, _Rejected) else f"not loadable ({type(e).__name__}: {str(e)[:80]})"
+        print(f"pronto_jax: the cached program {os.path.basename(path)[:12]} is {why}; compiling it again",
+              file=sys.stderr)
         _discard(path)
         return None
 

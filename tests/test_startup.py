@@ -364,9 +364,9 @@ def test_background_compiles_are_saved_after_they_are_handed_over(tmp_path, monk
     release = threading.Event()
     real_save = exec_cache._save
 
-    def slow_save(path, exe):
+    def slow_save(path, exe, key=None):
         release.wait(30)
-        real_save(path, exe)
+        real_save(path, exe, key)
 
     monkeypatch.setattr(exec_cache, "_save", slow_save)
     x = jnp.linspace(0.0, 1.0, 17)
