@@ -7,6 +7,7 @@
     pronto-jax warmup --vehicles 1 2 --obstacles 0 4      compile common programs ahead of time
     pronto-jax make-ocean double-gyre --out gyre.nc      a synthetic CF NetCDF current file
     pronto-jax replan example2 --truth missions/example2_truth.toml   re-plan while flying a truth
+    pronto-jax export out/ocean_gyre --to ros2-bag        a plan as a ROS 2 bag, MAVLink mission, QGC plan, GPX
 
 Exit codes: 0 a valid plan, 1 solved but not valid, 2 bad input, 130 interrupted.
 Every output file is written to a temporary name in its folder and then renamed,
@@ -28,6 +29,8 @@ import time
 from .io import atomic_path, write_json, write_text
 
 PROG = "pronto-jax"
+#: ``pronto-jax export --to`` and ``solve --export`` (:data:`pronto_jax.export.FORMATS`, not imported here)
+EXPORT_FORMATS = ("ros2-bag", "mavlink", "qgc-plan", "gpx")
 
 
 class UsageError(ValueError):
@@ -433,6 +436,7 @@ def cmd_solve(args) -> int:
         check_step(mission, T_longest)  # a grid step at which the discrete dynamics are stable
     if args.json:
         _prepare_file(args.json)
+    _check_exports(args.export, mission)
     out = _prepare_dir(args.out or os.path.join("out", name))
     say(f"{name}: {_describe(mission)}")
     t0 = time.perf_counter()
@@ -452,6 +456,11 @@ def cmd_solve(args) -> int:
     files += plot.save_all(result, out, dpi=args.dpi)
     if args.animate:
         files.append(plot.animate(result, os.path.join(out, "animation.gif")))
+    if args.export:
+        from .export import default_path, export
+
+        for to in dict.fromkeys(args.export):  # each format once, in the order given
+            files += export(result, to, default_path(out, to))
     summary_path = os.path.join(out, "summary.json")
     summary = full_summary(result, target=args.target, files=files + [summary_path])
     files.append(write_json(summary_path, summary))
@@ -463,6 +472,30 @@ def cmd_solve(args) -> int:
     if not result.valid:
         Reporter.warn(f"solved, but the plan is not valid: {result.message.removeprefix('not valid: ')}")
         return 1
+    return 0
+
+
+def _check_exports(formats, mission):
+    """Refuse, before a solve, an export that needs latitude and longitude of a mission without them."""
+    from .export import NEEDS_GEO
+
+    for to in formats or ():
+        if to in NEEDS_GEO and not _has_origin(mission):
+            raise UsageError(f"--export {to}: needs latitude and longitude, and the mission has no [geo] origin "
+                             f"(give [geo] origin = [lat, lon] in the mission file)")
+
+
+def cmd_export(args) -> int:
+    from .export import default_path, export, load_plan
+
+    say = Reporter(args.quiet)
+    plan = load_plan(args.plan)
+    path = args.out or default_path(args.plan, args.to)
+    files = export(plan, args.to, path, start_time=args.start_time, frame_id=args.frame_id, storage=args.storage,
+                   tolerance=args.tolerance, max_spacing=args.max_spacing, max_turn_deg=args.max_turn)
+    say("wrote:")
+    for f in files:
+        say(f"  {f}")
     return 0
 
 
@@ -715,9 +748,48 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="output directory (default out/<name>)")
     p.add_argument("--json", metavar="FILE", help="also write the summary alone to FILE")
     p.add_argument("--animate", action="store_true", help="also write animation.gif")
+    p.add_argument("--export", action="append", choices=EXPORT_FORMATS, metavar="FORMAT",
+                   help="also export the plan (as `pronto-jax export` with its defaults, into --out): "
+                        "ros2-bag, mavlink, qgc-plan or gpx; repeatable")
     p.add_argument("--dpi", type=_integer, default=100, help="figure resolution (default 100)")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
     p.set_defaults(func=cmd_solve)
+
+    p = sub.add_parser("export", help="write a solved plan as a ROS 2 bag, MAVLink mission, QGC plan or GPX",
+                       formatter_class=fmt,
+                       description="Export PLAN, a folder written by `pronto-jax solve`, for the vehicles: "
+                                   "ros2-bag (a rosbag2 folder: per vehicle nav_msgs/Path, PoseStamped, "
+                                   "TwistStamped, the propeller speeds and, with [geo], NavSatFix, on "
+                                   "/<vehicle>/plan/...; ENU, REP 103), mavlink (per vehicle a QGC WPL 110 "
+                                   "<vehicle>.waypoints with DO_CHANGE_SPEED items), qgc-plan (per vehicle a "
+                                   "QGroundControl <vehicle>.plan) or gpx (one track per vehicle).  mavlink, "
+                                   "qgc-plan and gpx need the mission's [geo] origin.  Way-points are grid "
+                                   "points of the plan whose polyline stays within --tolerance of it.",
+                       epilog="examples:\n  pronto-jax export out/ocean_gyre --to ros2-bag --start-time "
+                              "2024-06-01T08:00:00Z\n  pronto-jax export out/ocean_gyre --to mavlink "
+                              "--tolerance 1 --max-spacing 50\n  pronto-jax solve missions/ocean_gyre.toml "
+                              "--export gpx --export qgc-plan\n\nexit codes: 0 written, 2 bad input, 130 interrupted")
+    p.add_argument("plan", metavar="PLAN", help="a plan folder written by pronto-jax solve")
+    p.add_argument("--to", required=True, choices=EXPORT_FORMATS, metavar="FORMAT",
+                   help="ros2-bag, mavlink, qgc-plan or gpx")
+    p.add_argument("--out", metavar="PATH", help="the bag folder (ros2-bag), the folder of the per-vehicle files "
+                                                 "(mavlink, qgc-plan) or the file (gpx); default PLAN/bag, "
+                                                 "PLAN/mavlink, PLAN/qgc, PLAN/trajectory.gpx")
+    p.add_argument("--start-time", dest="start_time", metavar="TIME",
+                   help="the plan's t = 0 as epoch seconds or an ISO 8601 date-time (UTC unless it has an offset); "
+                        "default the mission's time origin (a gridded current's), else 0 (ros2-bag, gpx)")
+    p.add_argument("--frame-id", dest="frame_id", default="map", metavar="ID",
+                   help="frame_id of the local (ENU) frame (ros2-bag; default map)")
+    p.add_argument("--storage", choices=("sqlite3", "mcap"), default="sqlite3", help="bag storage (default sqlite3)")
+    p.add_argument("--tolerance", type=float, default=0.5, metavar="M",
+                   help="largest cross-track distance (m) between the way-points' polyline and the plan "
+                        "(mavlink, qgc-plan; default 0.5)")
+    p.add_argument("--max-spacing", dest="max_spacing", type=float, metavar="M",
+                   help="longest plan arc (m) between consecutive way-points (default none)")
+    p.add_argument("--max-turn", dest="max_turn", type=float, metavar="DEG",
+                   help="most the plan's course may turn (deg) between consecutive way-points (default none)")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
+    p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("sweep", help="energy-time trade-off over a range of final times", formatter_class=fmt,
                        description="Minimum energy at COUNT final times spanning --T-range, in one batched "
