@@ -94,6 +94,13 @@ _PROJECT, _ITERATE, _FINAL = 0, 1, 2
 FIRST_ORDER_CAP = 10.0
 #: Most iterations a polish (``Options.polish_tol``) adds after convergence.
 POLISH_MAX = 4
+#: A last barrier stage done at a point that violates a constraint on the grid goes on with its
+#: knee δ this much smaller, at most TIGHTEN_MAX times (then it ends ``INFEASIBLE``).  The
+#: approximate barrier's optimum keeps ``c ≥ δ`` only while the constraint's multiplier stays below
+#: ``ε/δ``; a class pressed hard against an obstacle (a current pushing the vehicle onto it) needs
+#: more, and its optimum at the schedule's last δ lies inside the constraint.
+TIGHTEN = 1e-2
+TIGHTEN_MAX = 2
 
 
 class _LoopState(NamedTuple):
@@ -117,6 +124,8 @@ class _LoopState(NamedTuple):
     history: History
     # the free parameters θ (Problem.free): decision variables with the trajectory; (0,) without
     theta: jax.Array
+    # times the last stage's δ was made TIGHTEN smaller (its optimum violated a constraint)
+    tighten: jax.Array
 
 
 class _Solve(NamedTuple):
@@ -308,7 +317,8 @@ def _continuation(c: _Solve, s: _LoopState, test: _Test, ls: LineSearchResult, k
     return stage, J
 
 
-def _control(c: _Solve, s: _LoopState, test: _Test, ls: LineSearchResult, need_step, iterate, projecting):
+def _control(c: _Solve, s: _LoopState, test: _Test, ls: LineSearchResult, need_step, iterate, projecting,
+             tightening):
     """Status and loop control after a pass: ``(x, status, it, done, phase)``.
 
     The projected guess diverged when non-finite or beyond the threshold (its last
@@ -321,7 +331,7 @@ def _control(c: _Solve, s: _LoopState, test: _Test, ls: LineSearchResult, need_s
     bad0 = projecting & (_diverged(ls.x, thresh) | ~jnp.isfinite(ls.cost))
     x = jnp.where(bad0, _forward_fill(ls.x, thresh), ls.x)
     failed = need_step & ~ls.accepted
-    converged = test.small & test.is_last
+    converged = test.small & test.is_last & ~tightening
     status = s.status
     status = jnp.where(iterate & ~test.finite, Status.DIVERGED, status)
     status = jnp.where(converged, Status.CONVERGED, status)
@@ -352,26 +362,50 @@ def _record(c: _Solve, s: _LoopState, iterate, eps, test: _Test, ls: LineSearchR
                    eps=at(h.eps, eps), trials=at(h.trials, ls.trials))
 
 
+def _feasible(c: _Solve, s: _LoopState):
+    """Whether the iterate satisfies every constraint on the grid (path and terminal), as
+    :func:`_solution` checks it; True without constraints."""
+    ok = jnp.array(True)
+    d = c.d
+    if d.raw_constraints is not None:
+        ok &= jnp.min(jax.vmap(d.raw_constraints)(s.x[:-1], s.u, d.t[:-1])) >= 0
+    if c.problem.terminal_constraints is not None:
+        pf = c.problem if c.disc is None else free.with_theta(c.problem, s.theta)
+        ok &= jnp.min(c.problem.terminal_constraints(s.x[-1], pf.params)) >= 0
+    return ok
+
+
+def _delta(c: _Solve, s: _LoopState):
+    """The barrier knee in force: the stage's, made smaller by tightening (:data:`TIGHTEN`)."""
+    return c.data.delta[s.stage] * TIGHTEN ** s.tighten.astype(c.data.delta.dtype)
+
+
 def _pass(c: _Solve, s: _LoopState) -> _LoopState:
     """One pass of the loop: the projection of the guess, a Newton iteration, or the final regulator."""
     if c.disc is not None:  # free parameters: the discrete problem at the iterate's θ
         c = c._replace(d=c.disc(s.theta))
     iterate, projecting = s.phase == _ITERATE, s.phase == _PROJECT
-    eps, delta = c.data.eps[s.stage], c.data.delta[s.stage]
+    eps, delta = c.data.eps[s.stage], _delta(c, s)
     first, K = _regulator_pass(c, s, eps, delta, projecting)
     (dirn, dtheta), kind, mu_used = _newton_direction(c, s, eps, delta, first, iterate)
     mu = _next_shift(s.mu, kind, mu_used, iterate)
     test = _decrement_test(c, s, dirn, iterate)
+    # the last stage done outside a constraint: it goes on at a smaller δ (no step at this one)
+    tightening = test.small & test.is_last & (s.tighten < TIGHTEN_MAX) & ~_feasible(c, s)
+    if test.polish is not None:
+        test = test._replace(polish=test.polish & ~tightening)
     more = ~test.small if test.polish is None else ~test.small | test.polish  # take a step
     need_step = (iterate & test.finite & more) | projecting
     ls = _step(c, s, dirn, dtheta, K, eps, delta, need_step, projecting)
     theta = s.theta + ls.step * dtheta
     stage, J = _continuation(c, s, test, ls, kind, theta, iterate)
-    x, status, it, done, phase = _control(c, s, test, ls, need_step, iterate, projecting)
+    tighten = s.tighten + tightening
+    J = jnp.where(tightening, c.d.cost(ls.x, ls.u, eps, delta * TIGHTEN), J)
+    x, status, it, done, phase = _control(c, s, test, ls, need_step, iterate, projecting, tightening)
     history = _record(c, s, iterate, eps, test, ls, kind)
     polished = None if test.polish is None else s.polished + (iterate & test.polish)
     return _LoopState(x=x, u=ls.u, J=J, K=K, stage=stage, polished=polished, mu=mu, it=it, phase=phase,
-                      status=status, done=done, history=history, theta=theta)
+                      status=status, done=done, history=history, theta=theta, tighten=tighten)
 
 
 def _empty_history(max_iter: int) -> History:
@@ -404,7 +438,7 @@ def _pronto(problem: Problem, alpha, mu, data: _Data, cfg: _Config) -> Solution:
                       polished=jnp.array(0) if cfg.polish else None, mu=jnp.array(1e-2), it=jnp.array(0),
                       phase=jnp.array(_PROJECT),
                       status=jnp.array(Status.MAX_ITERATIONS), done=jnp.array(False),
-                      history=_empty_history(cfg.max_iter), theta=data.theta0)
+                      history=_empty_history(cfg.max_iter), theta=data.theta0, tighten=jnp.array(0))
     # ``s.it >= 0`` always holds; it makes the condition read two carry entries.  On ``~s.done``
     # alone XLA takes ``done`` for an induction variable and, at each of its while-loop passes,
     # copies out and simplifies everything the next ``done`` depends on (the whole body) to look
@@ -421,7 +455,7 @@ def _solution(c: _Solve, problem: Problem, s: _LoopState) -> Solution:
     x, u, status = s.x, s.u, s.status
     never_finite = (s.it == 0) & (status == Status.DIVERGED)  # the projected guess itself diverged
     u = jnp.where(jnp.isfinite(u), u, 0.0)
-    eps, delta = c.data.eps[s.stage], c.data.delta[s.stage]
+    eps, delta = c.data.eps[s.stage], _delta(c, s)
     K = jnp.where(jnp.isfinite(s.K), s.K, 0.0)
     if d.raw_constraints is not None:
         cmin = jnp.min(jax.vmap(d.raw_constraints)(x[:-1], u, d.t[:-1]))

@@ -174,6 +174,7 @@ def terminal_constraints(n_vehicles: int):
         head = (jnp.cos(x[:, medusa.IPSI] - p["goal"][:, 2]) - ct) / (1.0 - ct)
         return jnp.concatenate([pos, head])
 
+    g.__pronto_key__ = f"pronto_jax.missions.build.terminal_constraints[{V}]"  # the executable cache's name
     return g
 
 

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import free
+from .. import free, solver
 from . import build, plan
 from .spec import Mission
 
@@ -105,19 +105,34 @@ def problem_at_optimum(problem, sol):
     return free.with_theta(problem, jnp.stack([sol.theta[nm] for nm in free.names(problem)]))
 
 
-def solve_free_time(mission: Mission, *, x0=None, goals=None, guess=None, T_bounds=None):
-    """Minimum time in one PRONTO solve (T free), verified; ``solves = 1``."""
+def free_time_programs(mission: Mission, *, x0=None, goals=None, guess=None, T_bounds=None, coarse=None):
+    """``(problem, programs)``: the free-time problem and the programs of its plan, as
+    :func:`plan.single_program` gives them for a fixed T: the solve and the verification, and
+    before them, once compiled (``coarse=None``; ``True`` always, ``False`` never), the coarse
+    solve with its step checked at the longest T (the full-grid solve then starts from its
+    optimum, T included).  The multi-start's sweep (:mod:`.multistart`) runs the same programs."""
     prob = time_problem(mission, x0=x0, goals=goals, T_bounds=T_bounds)
-    st = build.structure_of(mission)
     g = build.guess(mission, float(prob.T), x0=x0, goals=goals) if guess is None else guess
     opts = time_options(mission)
-    exe, compile_s = plan._compiled(plan._single_jit, (prob, g), dict(structure=st, options=opts))
-    t1 = time.perf_counter()
-    sol, resim, mt = exe(prob, g)
-    jax.block_until_ready(mt)
+    check = (plan._check_program, (prob, None), dict(structure=build.structure_of(mission)))
+    direct = [(plan._solve_program, (prob, g), dict(options=opts)), check]
+    hi = float(prob.free[0][2])
+    c = 1 if coarse is False or not isinstance(g, tuple) else build.coarse_factor(mission, T=hi, x0=x0, goals=goals)
+    if c == 1:
+        return prob, direct
+    pc, gc = solver.coarse_problem(prob, g, c)
+    chain = [(plan._solve_program, (pc, gc), dict(options=solver.coarse_options(opts))),
+             (plan._refine_program, (prob, None, g), dict(options=opts)), check]
+    return prob, (chain if coarse or plan.coarse_ready(chain) else direct)
+
+
+def solve_free_time(mission: Mission, *, x0=None, goals=None, guess=None, T_bounds=None, coarse=None):
+    """Minimum time in one PRONTO solve (T free), verified; ``solves = 1``.  ``coarse``: the
+    coarse-to-fine start (:func:`free_time_programs`)."""
+    prob, programs = free_time_programs(mission, x0=x0, goals=goals, guess=guess, T_bounds=T_bounds, coarse=coarse)
+    (sol, resim, mt), timing = plan._run_single(programs)
     T_star = float(sol.theta["T"])
-    res = plan._result(mission, "time", T_star, sol, resim, mt, timing=(compile_s, time.perf_counter() - t1),
-                       solves=1)
+    res = plan._result(mission, "time", T_star, sol, resim, mt, timing=timing, solves=1)
     lo, hi = prob.free[0][1:]
     if T_star < lo + BOUND_NOTE * (hi - lo):  # held off the bound by its barrier only
         res.message += plan._lower_bound_valid(lo)

@@ -42,6 +42,7 @@ import numpy as np
 
 from ..batch import chunk_size
 from ..solution import status_name
+from .. import solver
 from ..solver import coarsen_guess
 from ..vehicles import medusa
 from . import build, plan
@@ -217,30 +218,33 @@ def coarse_factor(N: int, min_steps: int = COARSE_STEPS, max_factor: Optional[in
 
 
 # -- the batched program -------------------------------------------------------------------------
-def _class_bits(structure, problem, x, stbd):
+def _class_bits(structure, problem, x, stbd, xp=jnp):
     """Which side of each (vehicle, obstacle) and of each pair the plan ``x (N+1, nV)`` takes.
 
     Returns bools ``(V·O + pairs,)``: obstacle (i, o) True when the path's closest point to
     the centre lies to the centre's starboard (of vehicle i's straight route, ``stbd (V, 2)``);
-    pair (i, j) True when j passes i on i's port side (both gave way to starboard)."""
+    pair (i, j) True when j passes i on i's port side (both gave way to starboard).
+    ``xp``: ``jnp`` (traced) or ``np`` (host arrays, no JAX dispatch)."""
     V, O = structure.n_vehicles, structure.n_obstacles
+    x, stbd = (np.asarray(x), np.asarray(stbd)) if xp is np else (x, stbd)
     pos = x.reshape(x.shape[0], V, build.NX)[..., :2]
     bits = []
     if O:
-        c = problem.params["obstacles"][:, :2]
+        c = xp.asarray(problem.params["obstacles"])[:, :2]
         rel = pos[:, :, None, :] - c[None, None, :, :]  # (N+1, V, O, 2)
-        k = jnp.argmin(jnp.sum(rel * rel, axis=-1), axis=0)  # (V, O)
-        closest = jnp.take_along_axis(rel, k[None, :, :, None], axis=0)[0]  # (V, O, 2)
-        side = jnp.sum(closest * stbd[:, None, :], axis=-1) > 0
-        bits.append((side & (problem.params["obstacle_active"][None, :] > 0.5)).reshape(-1))  # padding: no side
+        k = xp.argmin(xp.sum(rel * rel, axis=-1), axis=0)  # (V, O)
+        closest = xp.take_along_axis(rel, k[None, :, :, None], axis=0)[0]  # (V, O, 2)
+        side = xp.sum(closest * stbd[:, None, :], axis=-1) > 0
+        active = xp.asarray(problem.params["obstacle_active"])[None, :] > 0.5
+        bits.append((side & active).reshape(-1))  # padding: no side
     P = build.pairs(V) if structure.collisions else []
     if P:
         pi, pj = np.array([a for a, _ in P]), np.array([b for _, b in P])
         d = pos[:, pj] - pos[:, pi]  # (N+1, pairs, 2)
-        k = jnp.argmin(jnp.sum(d * d, axis=-1), axis=0)
-        closest = jnp.take_along_axis(d, k[None, :, None], axis=0)[0]
-        bits.append(jnp.sum(closest * stbd[pi], axis=-1) < 0)
-    return jnp.concatenate(bits) if bits else jnp.zeros((0,), bool)
+        k = xp.argmin(xp.sum(d * d, axis=-1), axis=0)
+        closest = xp.take_along_axis(d, k[None, :, None], axis=0)[0]
+        bits.append(xp.sum(closest * stbd[pi], axis=-1) < 0)
+    return xp.concatenate(bits) if bits else xp.zeros((0,), bool)
 
 
 def _energy_wh(problem, sol, V):
@@ -312,6 +316,230 @@ def _multistart(problem, gx, gu, stbd, mask, *, structure, options, coarse, poli
                 picks=picks, coarse=dict(status=coarse_sols.status, raw_cost=coarse_sols.raw_cost,
                                          converged=coarse_sols.converged, bits=bits, energy=energy,
                                          x=coarse_sols.x))
+
+
+# -- the multi-start as a sweep of one compiled single-start program (CPU) ---------------------------
+#: Candidates whose coarse cost is within this fraction of the best class's are polished too (the
+#: coarse grid can mis-rank classes that close).
+POLISH_MARGIN = 0.01
+#: Starts of one class polished before the class is given up (then once more with the barrier
+#: restarted from the coarse plan).
+POLISH_TRIES = 2
+
+
+def _interpolated(sol, c):
+    """A coarse solution's states linear between its points and its inputs held, on the full grid
+    (NumPy: host data between programs)."""
+    x, u = np.asarray(sol.x), np.asarray(sol.u)
+    s = (np.arange(c) / c)[None, :, None]
+    xf = (x[:-1, None, :] * (1.0 - s) + x[1:, None, :] * s).reshape(-1, x.shape[1])
+    return np.concatenate([xf, x[-1:]], axis=0), np.repeat(u, c, axis=0)
+
+
+class _Sweep:
+    """The multi-start of one mission as single-start programs run start after start.
+
+    The programs are a single plan's coarse-to-fine chain (:func:`plan.single_program`: the
+    coarse solve, the full-grid solve from it, the verification), so a multi-start compiles
+    what a single plan of its shape compiles and shares it (``pronto-jax warmup`` compiles
+    both).  Every start is solved on the coarse grid by the one coarse executable; the
+    cheapest class is polished on the full grid and verified (:meth:`polish`); another class
+    only when its coarse cost is within :data:`POLISH_MARGIN` of the best, or when the best
+    class's polishes all fail.  ``objective = "time"``: every start with its own T free
+    (:func:`.mintime.time_problem`), no search over T.
+    """
+
+    def __init__(self, mission, starts, x0, goals, objective, T=None, T_bounds=None):
+        from . import mintime
+
+        self.mission, self.x0, self.goals, self.objective = mission, x0, goals, objective
+        self.decs, all_starts = starts_of(mission, starts, x0=x0, goals=goals)
+        self.starts = [s for s in all_starts if s.kind != "padding"]  # repeats of the default: not solved again
+        self.structure = st = build.structure_of(mission)
+        if objective == "time":
+            bounds = mission.T_bounds if T_bounds is None else tuple(float(b) for b in T_bounds)
+            self.problem = mintime.time_problem(mission, x0=x0, goals=goals, T_bounds=bounds)
+            self.options = mintime.time_options(mission)
+            T_guess, T_step = float(self.problem.T), float(bounds[1])
+        else:
+            self.problem = build.build_problem(mission, T, x0=x0, objective=objective, goals=goals)
+            self.options = build.options(mission)
+            T_guess = T_step = float(T)
+        self.guesses = [build.guess(mission, T_guess, x0=x0, goals=goals, bumps=s.bumps) for s in self.starts]
+        self.c = build.coarse_factor(mission, T=T_step, x0=x0, goals=goals)
+        V, O = mission.n_vehicles, st.n_obstacles
+        mask = np.zeros(V * O + (len(build.pairs(V)) if st.collisions else 0), bool)
+        for d in self.decs:
+            mask[d.slot] = True
+        self.mask = mask
+        self.stbd = jnp.asarray(_routes(mission, x0, goals)[4])
+        check = (plan._check_program, (self.problem, None), dict(structure=st))
+        g0 = self.guesses[0]
+        if self.c > 1:
+            pc, gc0 = solver.coarse_problem(self.problem, g0, self.c)
+            self.coarse_problem = pc
+            self.programs = [(plan._solve_program, (pc, gc0), dict(options=solver.coarse_options(self.options))),
+                             (plan._refine_program, (self.problem, None, g0), dict(options=self.options)), check]
+        else:
+            self.coarse_problem = self.problem
+            self.programs = [(plan._solve_program, (self.problem, g0), dict(options=self.options)), check]
+        self.calls = 0  # PRONTO calls: the sweep over the starts is one, each polish another
+        self.t0 = time.perf_counter()
+        self.run_s = 0.0
+        self.pending = plan.start_single(self.programs)
+
+    def _run(self, pending, *args):
+        exe = pending.result()[0]
+        t = time.perf_counter()
+        out = jax.block_until_ready(exe(*args))
+        self.run_s += time.perf_counter() - t
+        return out
+
+    def sweep(self):
+        """Every start solved on the coarse grid (the full grid when it has none): their solutions,
+        class bits, coarse energies (Wh) and scores (the cost without barrier terms; inf where the
+        solve did not converge)."""
+        pc = self.coarse_problem
+        sols = []
+        for g in self.guesses:
+            args = (pc, solver.coarsen_guess(*g, self.c)) if self.c > 1 else (pc, g)
+            sols.append(self._run(self.pending[0], *args))
+        self.calls += 1
+        bits = np.stack([_class_bits(self.structure, pc, np.asarray(s.x), self.stbd, xp=np) for s in sols])
+        bits = bits & self.mask[None, :]
+        h = np.array([float(np.asarray(s.t)[1] - np.asarray(s.t)[0]) for s in sols])
+        energy = np.array([_energy_host(pc, np.asarray(s.u), hk, self.mission.n_vehicles) for s, hk in zip(sols, h)])
+        score = np.array([float(s.raw_cost) if bool(s.converged) and np.isfinite(float(s.raw_cost)) else np.inf
+                          for s in sols])
+        return sols, bits, energy, score
+
+    def polish(self, sol_c, guess, restart=False):
+        """The full-grid plan from a coarse solution, verified: ``(sol, resim, metrics)``.
+        ``restart``: the whole barrier schedule again, from the coarse plan (not its last stage)."""
+        if self.c > 1:
+            if restart:
+                guess = _interpolated(sol_c, self.c)
+                sol_c = dataclasses.replace(sol_c, converged=jnp.zeros_like(sol_c.converged))
+            sol = self._run(self.pending[1], self.problem, sol_c, guess)
+            self.calls += 1
+        else:
+            sol = sol_c
+        resim, mt = self._run(self.pending[-1], self.problem, sol)
+        return sol, resim, mt
+
+    def timing(self):
+        return time.perf_counter() - self.t0 - self.run_s, self.run_s
+
+    def words_of_bits(self, bits):
+        sides = [1 if bits[d.slot] else -1 for d in self.decs]
+        return class_words(self.mission, self.decs, sides, x0=self.x0, goals=self.goals)
+
+
+def _energy_host(problem, u, h, V):
+    """Energy (Wh) of a zero-order-hold input sequence ``u (n, 2V)`` with step ``h``:
+    :func:`medusa.power` evaluated on NumPy arrays (its formula is plain arithmetic), so that
+    no eager JAX operation compiles a program of its own."""
+    vp = problem.params["vehicles"]
+    total = 0.0
+    for i in range(V):
+        p = jax.tree.map(lambda a: np.asarray(a)[i], vp)
+        uu = u[:, i * build.NU:(i + 1) * build.NU]
+        total += float(np.sum(medusa.power(uu.T, p)))
+    return h * total / 3600.0
+
+
+def _valid(out) -> bool:
+    return bool(np.asarray(out[2]["valid"]))
+
+
+def _why(mission, out) -> str:
+    sol, _, mt = out
+    return plan._why_invalid(mission, status_name(sol.status), {k: np.asarray(v) for k, v in mt.items()})
+
+
+def _plan_T(sw, sol) -> float:
+    return float(sol.theta["T"]) if sw.objective == "time" else float(sw.problem.T)
+
+
+def _sweep_plan(mission: Mission, starts: int, *, x0=None, goals=None, objective="energy", T=None, T_bounds=None):
+    """The multi-start as a :class:`_Sweep`: ``(MissionResult or None when no plan is valid, the
+    cheapest invalid plan's result, notes)``."""
+    sw = _Sweep(mission, starts, x0, goals, objective, T=T, T_bounds=T_bounds)
+    sols, bits, energy, score = sw.sweep()
+    classes = {}  # class bits -> its starts, cheapest first; classes in the order of their cheapest
+    for k in np.argsort(score, kind="stable"):
+        if np.isfinite(score[k]):
+            classes.setdefault(tuple(bits[k]), []).append(int(k))
+    polished, notes, best = {}, [], None
+    top = None
+    for key, ks in classes.items():
+        if top is None:
+            top = score[ks[0]]
+        elif best is not None and score[ks[0]] > top + POLISH_MARGIN * max(abs(top), 1e-12):
+            break  # clearly costlier than a class already polished to a valid plan
+        got, tries = None, []
+        for k in ks[:POLISH_TRIES]:
+            out = sw.polish(sols[k], sw.guesses[k])
+            polished[k] = out
+            tries.append(f"start {k + 1}: {_why(mission, out)}")
+            if _valid(out):
+                got = k
+                break
+        if got is None:  # the barrier restarted, from the cheapest start's coarse plan
+            k = ks[0]
+            out = sw.polish(sols[k], sw.guesses[k], restart=True)
+            if _valid(out) or k not in polished:
+                polished[k] = out
+            if _valid(out):
+                got = k
+                notes.append(f"{sw.words_of_bits(np.array(key))}: polished with the barrier restarted "
+                             f"({'; '.join(tries)})")
+        if got is None:
+            notes.append(f"the class {sw.words_of_bits(np.array(key))} (coarse cost {score[ks[0]]:.6g}) was not "
+                         f"polished to a valid plan ({'; '.join(tries)})")
+            continue
+        cost = float(polished[got][0].raw_cost)
+        if best is None or cost < best[1] - 1e-9 * max(1.0, abs(cost)):
+            best = (got, cost)
+    V = mission.n_vehicles
+    recs = []
+    for k, st in enumerate(sw.starts):
+        if st.kind == "padding":
+            continue
+        start_words = class_words(mission, sw.decs, st.sides, x0=x0, goals=goals)
+        if k in polished:
+            sol, _, mt = polished[k]
+            x = np.asarray(sol.x)
+            recs.append(Candidate(k, start_words, sw.words_of_bits(_class_bits(sw.structure, sw.problem, x, sw.stbd,
+                                                                               xp=np) & sw.mask),
+                                  st.kind, "full", float(sol.raw_cost), float(np.sum(np.asarray(mt["energy_wh"]))),
+                                  _plan_T(sw, sol), _valid(polished[k]), status_name(sol.status),
+                                  x=x.reshape(-1, V, build.NX).transpose(1, 0, 2)))
+        else:
+            s = sols[k]
+            recs.append(Candidate(k, start_words, sw.words_of_bits(bits[k]), st.kind, "coarse", float(s.raw_cost),
+                                  float(energy[k]), _plan_T(sw, s), None, status_name(s.status),
+                                  x=np.asarray(s.x).reshape(-1, V, build.NX).transpose(1, 0, 2)))
+    n_starts = len(recs)
+
+    def result(k):
+        sol, resim, mt = polished[k]
+        rs = [dataclasses.replace(r, chosen=r.index == k) for r in recs]
+        res = plan._result(mission, objective, _plan_T(sw, sol), sol, resim, mt, timing=sw.timing(),
+                           candidates=rs, solves=sw.calls, starts=n_starts)
+        return res
+
+    if best is not None:
+        res = result(best[0])
+        res.message = f"valid plan (the best of {n_starts} starts: {chosen_route(res)})"
+        if notes:
+            res.message += "; " + "; ".join(notes)
+        return res, None, notes
+    if polished:
+        k = min(polished, key=lambda k: float(polished[k][0].raw_cost) if np.isfinite(float(polished[k][0].raw_cost))
+                else np.inf)
+        return None, result(k), notes
+    return None, None, notes
 
 
 # -- host side -----------------------------------------------------------------------------------
@@ -491,8 +719,104 @@ def chosen_route(result) -> str:
     return next((c.route for c in getattr(result, "candidates", []) if c.chosen), "")
 
 
+STARTS_MODES = ("auto", "loop", "vmap")
+
+
+def starts_mode(mode: str = "auto") -> str:
+    """How the starts of a minimum-energy multi-start run: ``"loop"`` (one after another through
+    the single plan's compiled programs, :class:`_Sweep`) or ``"vmap"`` (one batched program,
+    :func:`_multistart`).  ``"auto"``: ``"loop"`` on a CPU, ``"vmap"`` on an accelerator.
+
+    On the 2-core CPU a ``vmap`` of the sequential sweeps buys no parallel speed-up (the batch
+    does the arithmetic of every member), and its program compiled 2.7 times as long as one solve
+    (40 s against 15 s for a two-obstacle mission); the loop compiles nothing a single plan of the
+    mission's shape does not (BENCHMARKS.md, time to plan).  On a GPU the members run in parallel.
+    """
+    if mode not in STARTS_MODES:
+        raise ValueError(f"mode: expected one of {', '.join(map(repr, STARTS_MODES))}, got {mode!r}")
+    if mode == "auto":
+        return "loop" if jax.default_backend() == "cpu" else "vmap"
+    return mode
+
+
 def solve_energy(mission: Mission, T: Optional[float] = None, *, starts=None, x0=None, goals=None,
-                 objective: str = "energy", coarse=None, polish: int = POLISH) -> plan.MissionResult:
+                 objective: str = "energy", mode: str = "auto", coarse=None,
+                 polish: int = POLISH) -> plan.MissionResult:
+    """Minimum energy at ``T`` (default ``mission.T``): the best valid plan of a multi-start.
+
+    ``starts`` (default ``mission.tuning.starts``) guesses (see the module docstring), run as
+    ``mode`` says (:func:`starts_mode`).  ``"loop"``: every start solved on the single plan's
+    coarse grid by one compiled program, the cheapest class polished on the full grid and
+    verified; when its polish fails, the class's next start, then its coarse plan with the
+    barrier restarted, before a costlier class (the message says so).  ``"vmap"``: one batched
+    program (``coarse``, ``polish``: its coarse factor and how many it polishes).  With one
+    start, or nothing to choose, this is :func:`plan.solve_energy`.  When no plan is valid the
+    default guess is solved on its own as :func:`plan.solve_energy` would, and the better kept.
+    """
+    T = check_number("T", mission.T if T is None else T, positive=True)
+    if not applies(mission, starts, x0=x0, goals=goals):
+        return plan.solve_energy(mission, T, x0=x0, goals=goals, objective=objective)
+    if starts_mode(mode) == "vmap":
+        return _batched_energy(mission, T, starts=starts, x0=x0, goals=goals, objective=objective, coarse=coarse,
+                               polish=polish)
+    res, invalid, notes = _sweep_plan(mission, resolve_starts(mission, starts), x0=x0, goals=goals,
+                                      objective=objective, T=T)
+    if res is not None:
+        return res
+    single = plan.solve_energy(mission, T, x0=x0, goals=goals, objective=objective)
+    if single.valid or invalid is None:
+        if invalid is not None:
+            single.candidates = invalid.candidates
+            single.solves += invalid.solves
+            single.starts = invalid.starts
+            single.compile_seconds += invalid.compile_seconds
+            single.solve_seconds += invalid.solve_seconds
+        if single.valid:
+            single.message = "valid plan (the default start alone: no multi-start plan was valid)"
+        return single
+    return invalid
+
+
+def solve_time(mission: Mission, *, starts=None, T_bounds=None, batch: int = 12, x0=None, goals=None,
+               coarse=None, polish: int = POLISH) -> plan.MissionResult:
+    """Minimum time with a multi-start: every start with its own final time free, no search.
+
+    Each start is solved on the coarse grid as a free-time problem (:func:`.mintime.time_problem`:
+    running cost 1, the goal poses as terminal constraints, T in ``T_bounds``) by one compiled
+    program; the class of the smallest T is polished on the full grid (T free there too) and
+    verified, another class when its coarse T is within :data:`POLISH_MARGIN` of the best (or when
+    the best class's polishes fail): a few PRONTO calls in all (``solves``; the sweep over the
+    starts counts one).  Only when no start gives a valid plan does the search of
+    :func:`search_time` run (a multi-start at every T of a bisection; the message says so).
+    ``batch``, ``coarse``, ``polish``: that search's.  With one start, or nothing to choose, this
+    is :func:`plan.solve_time` (one free-time solve).
+    """
+    if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 2:
+        raise ValueError(f"batch: expected an integer >= 2, got {batch!r}")
+    if not applies(mission, starts, x0=x0, goals=goals):
+        return plan.solve_time(mission, T_bounds=T_bounds, batch=batch, x0=x0, goals=goals)
+    res, invalid, notes = _sweep_plan(mission, resolve_starts(mission, starts), x0=x0, goals=goals,
+                                      objective="time", T_bounds=T_bounds)
+    if res is not None:
+        lo = (mission.T_bounds if T_bounds is None else T_bounds)[0]
+        from .mintime import BOUND_NOTE
+        hi = (mission.T_bounds if T_bounds is None else T_bounds)[1]
+        if res.T < lo + BOUND_NOTE * (hi - lo):
+            res.message += plan._lower_bound_valid(lo)
+        return res
+    searched = search_time(mission, starts=starts, T_bounds=T_bounds, batch=batch, x0=x0, goals=goals,
+                           coarse=coarse, polish=polish)
+    if invalid is not None:
+        searched.solves += invalid.solves
+        searched.compile_seconds += invalid.compile_seconds
+        searched.solve_seconds += invalid.solve_seconds
+        searched.message += (f" (no start's free-time plan was valid, the best T = {invalid.T:.4g} s: "
+                             f"{invalid.message}; a search over T used)")
+    return searched
+
+
+def _batched_energy(mission: Mission, T: Optional[float] = None, *, starts=None, x0=None, goals=None,
+                    objective: str = "energy", coarse=None, polish: int = POLISH) -> plan.MissionResult:
     """Minimum energy at ``T`` (default ``mission.T``): the best valid plan of a multi-start.
 
     ``starts`` (default ``mission.tuning.starts``) guesses, one compiled batched call
@@ -524,8 +848,8 @@ def solve_energy(mission: Mission, T: Optional[float] = None, *, starts=None, x0
     return setup.result(out, T, setup.cheapest(out), recs)
 
 
-def solve_time(mission: Mission, *, starts=None, T_bounds=None, batch: int = 12, x0=None, goals=None,
-               coarse=None, polish: int = POLISH) -> plan.MissionResult:
+def search_time(mission: Mission, *, starts=None, T_bounds=None, batch: int = 12, x0=None, goals=None,
+                coarse=None, polish: int = POLISH) -> plan.MissionResult:
     """Minimum time with a multi-start at every T: the smallest T in ``T_bounds`` at which any
     start gives a valid plan (the best of those plans is the result).
 

@@ -198,7 +198,16 @@ class MissionResult:
     waypoint_error_resim_m: Optional[np.ndarray] = None  # … and in the re-simulation
     waypoint_time_s: Optional[np.ndarray] = None  # a route's passage times (s, physical) of those way-points
     candidates: list = dataclasses.field(default_factory=list)  # multistart.Candidate, one per start
-    solves: int = 1  # PRONTO solves that produced the plan (a T search: one per T; way-points: all legs)
+    solves: int = 1  # PRONTO calls that produced the plan (a T search: one per T; way-points: all legs; a
+    # multi-start's sweep over its starts, through one compiled program, counts one)
+    starts: int = 1  # the initial guesses solved (a multi-start's starts, padding left out)
+
+    def export(self, to: str, path=None, **options):
+        """Write this plan as a ROS 2 bag, a MAVLink mission, a QGroundControl plan or GPX
+        (:func:`pronto_jax.export.export`: ``to`` and the options are its own)."""
+        from ..export import export
+
+        return export(self, to, path, **options)
 
     @property
     def total_energy_wh(self) -> float:
@@ -262,7 +271,8 @@ class MissionResult:
             rps_min=float(self.rps_min), rps_max=float(self.rps_max),
             discretisation_gap=float(self.discretisation_gap),
             compile_seconds=float(self.compile_seconds), solve_seconds=float(self.solve_seconds),
-            N=int(self.mission.N), legs=len(self.legs) or 1, solves=int(self.solves), vehicles=vehicles,
+            N=int(self.mission.N), legs=len(self.legs) or 1, solves=int(self.solves), starts=int(self.starts),
+            vehicles=vehicles,
             **self._ocean_summary(),
             candidates=[c.as_dict() for c in self.candidates],
         )
