@@ -11,7 +11,7 @@ determines the program without tracing it:
 * the argument pytree: every leaf's path, shape and dtype, and every node's static
   data (the problem's functions included),
 * the code: a hash of pronto_jax's own source files and the versions of jax, jaxlib and
-  the libraries traced through (diffrax, equinox, lineax, optimistix, optax, numpy),
+  the libraries traced through (diffrax, equinox, lineax, optimistix, optax, numpy, interpax),
 * the machine: backend, device kind and count, CPU model and flags, ``XLA_FLAGS``,
   ``EQX_ON_ERROR``, and the float64 setting.
 
@@ -134,12 +134,21 @@ def describe(obj) -> str:
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         fields = ",".join(f"{f.name}={describe(getattr(obj, f.name))}" for f in dataclasses.fields(obj))
         return f"{_named(type(obj))}({fields})"
+    kind = type(obj)
+    if kind.__module__.split(".")[0] in _LIBRARIES and not getattr(obj, "__dict__", None) \
+            and not getattr(kind, "__slots__", None):  # a stateless marker (equinox's MISSING)
+        return f"{_named(kind)}()"
     raise Uncacheable(f"no stable description of {type(obj).__name__}")
+
+
+#: Libraries whose module-level functions and classes (pytree nodes: interpax's interpolators of a
+#: gridded current are equinox modules) are named by module and name; their versions are in the key.
+_LIBRARIES = ("numpy", "jax", "jaxlib", "interpax", "equinox")
 
 
 def _named(obj) -> str:
     module, name = getattr(obj, "__module__", None) or "", getattr(obj, "__qualname__", "")
-    if "<" not in name and (module == "builtins" or module.split(".")[0] in ("numpy", "jax", "jaxlib")):
+    if "<" not in name and (module == "builtins" or module.split(".")[0] in _LIBRARIES):
         return f"{module}.{name}"
     if module.split(".")[0] != "pronto_jax" or "<" in name:
         raise Uncacheable(f"{module}.{name} is not a module-level function or class of pronto_jax")
@@ -174,7 +183,7 @@ def _environment() -> str:
                 with open(path, "rb") as fh:
                     h.update(fh.read())
     versions = []
-    for dist in ("jax", "jaxlib", "diffrax", "equinox", "lineax", "optimistix", "optax", "numpy"):
+    for dist in ("jax", "jaxlib", "diffrax", "equinox", "lineax", "optimistix", "optax", "numpy", "interpax"):
         try:
             versions.append(f"{dist}={metadata.version(dist)}")
         except metadata.PackageNotFoundError:

@@ -319,8 +319,10 @@ def _multistart(problem, gx, gu, stbd, mask, *, structure, options, coarse, poli
 
 
 # -- the multi-start as a sweep of one compiled single-start program (CPU) ---------------------------
-#: Candidates whose coarse cost is within this fraction of the best class's are polished too (the
-#: coarse grid can mis-rank classes that close).
+#: Minimum-energy classes whose coarse cost is within this fraction of the cheapest class's are
+#: polished too (the coarse grid can mis-rank classes that close).  Minimum time polishes the
+#: fastest class alone: the coarse grid's T is within 0.02 % of the full grid's (Example 3:
+#: 29.106 s against 29.102 s), far closer than any two classes that matter.
 POLISH_MARGIN = 0.01
 #: Starts of one class polished before the class is given up (then once more with the barrier
 #: restarted from the coarse plan).
@@ -396,22 +398,35 @@ class _Sweep:
         return out
 
     def sweep(self):
-        """Every start solved on the coarse grid (the full grid when it has none): their solutions,
-        class bits, coarse energies (Wh) and scores (the cost without barrier terms; inf where the
-        solve did not converge)."""
+        """The starts solved on the coarse grid (the full grid when it has none), in their order;
+        a wider variant only while its class has not been reached by a start solved before it
+        (wider swings are there for classes that the narrow guess misses).  Returns the indices
+        solved and their solutions, class bits, coarse energies (Wh) and scores (the cost without
+        barrier terms; inf where the solve did not converge)."""
         pc = self.coarse_problem
-        sols = []
-        for g in self.guesses:
+        reached, done, sols, bits = set(), [], [], []
+        for k, (st, g) in enumerate(zip(self.starts, self.guesses)):
+            if st.kind == "wider" and self.start_bits(st).tobytes() in reached:
+                continue
             args = (pc, solver.coarsen_guess(*g, self.c)) if self.c > 1 else (pc, g)
-            sols.append(self._run(self.pending[0], *args))
+            sol = self._run(self.pending[0], *args)
+            b = _class_bits(self.structure, pc, np.asarray(sol.x), self.stbd, xp=np) & self.mask
+            if bool(sol.converged):
+                reached.add(b.tobytes())
+            done.append(k), sols.append(sol), bits.append(b)
         self.calls += 1
-        bits = np.stack([_class_bits(self.structure, pc, np.asarray(s.x), self.stbd, xp=np) for s in sols])
-        bits = bits & self.mask[None, :]
-        h = np.array([float(np.asarray(s.t)[1] - np.asarray(s.t)[0]) for s in sols])
+        h = [float(np.asarray(s.t)[1] - np.asarray(s.t)[0]) for s in sols]
         energy = np.array([_energy_host(pc, np.asarray(s.u), hk, self.mission.n_vehicles) for s, hk in zip(sols, h)])
         score = np.array([float(s.raw_cost) if bool(s.converged) and np.isfinite(float(s.raw_cost)) else np.inf
                           for s in sols])
-        return sols, bits, energy, score
+        return done, sols, np.stack(bits), energy, score
+
+    def start_bits(self, start) -> np.ndarray:
+        """The class bits (:func:`_class_bits`' layout) of the class a start was built in."""
+        b = np.zeros_like(self.mask)
+        for d, side in zip(self.decs, start.sides):
+            b[d.slot] = side > 0
+        return b
 
     def polish(self, sol_c, guess, restart=False):
         """The full-grid plan from a coarse solution, verified: ``(sol, resim, metrics)``.
@@ -465,8 +480,9 @@ def _sweep_plan(mission: Mission, starts: int, *, x0=None, goals=None, objective
     """The multi-start as a :class:`_Sweep`: ``(MissionResult or None when no plan is valid, the
     cheapest invalid plan's result, notes)``."""
     sw = _Sweep(mission, starts, x0, goals, objective, T=T, T_bounds=T_bounds)
-    sols, bits, energy, score = sw.sweep()
-    classes = {}  # class bits -> its starts, cheapest first; classes in the order of their cheapest
+    solved, sols, bits, energy, score = sw.sweep()
+    margin = POLISH_MARGIN if objective != "time" else 0.0
+    classes = {}  # class bits -> its starts (indices into solved), cheapest first; classes by their cheapest
     for k in np.argsort(score, kind="stable"):
         if np.isfinite(score[k]):
             classes.setdefault(tuple(bits[k]), []).append(int(k))
@@ -475,13 +491,13 @@ def _sweep_plan(mission: Mission, starts: int, *, x0=None, goals=None, objective
     for key, ks in classes.items():
         if top is None:
             top = score[ks[0]]
-        elif best is not None and score[ks[0]] > top + POLISH_MARGIN * max(abs(top), 1e-12):
+        elif best is not None and score[ks[0]] > top + margin * max(abs(top), 1e-12):
             break  # clearly costlier than a class already polished to a valid plan
         got, tries = None, []
         for k in ks[:POLISH_TRIES]:
             out = sw.polish(sols[k], sw.guesses[k])
             polished[k] = out
-            tries.append(f"start {k + 1}: {_why(mission, out)}")
+            tries.append(f"start {solved[k] + 1}: {_why(mission, out)}")
             if _valid(out):
                 got = k
                 break
@@ -503,28 +519,27 @@ def _sweep_plan(mission: Mission, starts: int, *, x0=None, goals=None, objective
             best = (got, cost)
     V = mission.n_vehicles
     recs = []
-    for k, st in enumerate(sw.starts):
-        if st.kind == "padding":
-            continue
+    grid = "coarse" if sw.c > 1 else "full"
+    for k, i in enumerate(solved):
+        st = sw.starts[i]
         start_words = class_words(mission, sw.decs, st.sides, x0=x0, goals=goals)
         if k in polished:
             sol, _, mt = polished[k]
             x = np.asarray(sol.x)
-            recs.append(Candidate(k, start_words, sw.words_of_bits(_class_bits(sw.structure, sw.problem, x, sw.stbd,
-                                                                               xp=np) & sw.mask),
-                                  st.kind, "full", float(sol.raw_cost), float(np.sum(np.asarray(mt["energy_wh"]))),
-                                  _plan_T(sw, sol), _valid(polished[k]), status_name(sol.status),
-                                  x=x.reshape(-1, V, build.NX).transpose(1, 0, 2)))
+            route = sw.words_of_bits(_class_bits(sw.structure, sw.problem, x, sw.stbd, xp=np) & sw.mask)
+            recs.append(Candidate(i, start_words, route, st.kind, "full", float(sol.raw_cost),
+                                  float(np.sum(np.asarray(mt["energy_wh"]))), _plan_T(sw, sol), _valid(polished[k]),
+                                  status_name(sol.status), x=x.reshape(-1, V, build.NX).transpose(1, 0, 2)))
         else:
             s = sols[k]
-            recs.append(Candidate(k, start_words, sw.words_of_bits(bits[k]), st.kind, "coarse", float(s.raw_cost),
+            recs.append(Candidate(i, start_words, sw.words_of_bits(bits[k]), st.kind, grid, float(s.raw_cost),
                                   float(energy[k]), _plan_T(sw, s), None, status_name(s.status),
                                   x=np.asarray(s.x).reshape(-1, V, build.NX).transpose(1, 0, 2)))
     n_starts = len(recs)
 
     def result(k):
         sol, resim, mt = polished[k]
-        rs = [dataclasses.replace(r, chosen=r.index == k) for r in recs]
+        rs = [dataclasses.replace(r, chosen=r.index == solved[k]) for r in recs]
         res = plan._result(mission, objective, _plan_T(sw, sol), sol, resim, mt, timing=sw.timing(),
                            candidates=rs, solves=sw.calls, starts=n_starts)
         return res
@@ -784,8 +799,7 @@ def solve_time(mission: Mission, *, starts=None, T_bounds=None, batch: int = 12,
     Each start is solved on the coarse grid as a free-time problem (:func:`.mintime.time_problem`:
     running cost 1, the goal poses as terminal constraints, T in ``T_bounds``) by one compiled
     program; the class of the smallest T is polished on the full grid (T free there too) and
-    verified, another class when its coarse T is within :data:`POLISH_MARGIN` of the best (or when
-    the best class's polishes fail): a few PRONTO calls in all (``solves``; the sweep over the
+    verified, another class only when the fastest class's polishes fail: a few PRONTO calls in all (``solves``; the sweep over the
     starts counts one).  Only when no start gives a valid plan does the search of
     :func:`search_time` run (a multi-start at every T of a bisection; the message says so).
     ``batch``, ``coarse``, ``polish``: that search's.  With one start, or nothing to choose, this

@@ -77,7 +77,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import Problem, free, memory, solve
+from .. import Problem, exec_cache, free, memory, solve
 from ..solution import Status
 from ..verify import resimulate
 from ..vehicles import medusa
@@ -227,6 +227,12 @@ def functions(st: RouteStructure):
         return jnp.concatenate(parts)
 
     hockey = tuple(hockey_base) + (False,) * ((V - 1) * st.formation + 2 * J)
+    try:  # stable names for the executable cache, as build.functions gives its own
+        tag = f"pronto_jax.missions.route.functions[{exec_cache.describe(st)}]"
+        for fn, name in ((f_route, "f"), (l_route, "l"), (m, "m"), (c, "c")):
+            fn.__pronto_key__ = f"{tag}.{name}"
+    except exec_cache.Uncacheable:  # a user's own current field: traced in every process
+        pass
     return f_route, l_route, m, c, hockey
 
 
