@@ -597,7 +597,9 @@ def cmd_make_ocean(args) -> int:
 
 def write_replan_csvs(out, result):
     """``executed.csv`` (the flight in the truth: t_s, per vehicle states and saturated inputs)
-    and ``replans.csv`` (one row per plan: when, kind, status, iterations, times)."""
+    and ``replans.csv`` (one row per plan: when, kind, status, iterations, times, and ``route``:
+    the class a multi-start chose, on the first plan's row and on the rows of re-plans made from
+    scratch with classes to choose; empty where the plan keeps the class it was warm-started from)."""
     import numpy as np
 
     from .vehicles import medusa
@@ -618,16 +620,17 @@ def write_replan_csvs(out, result):
     files = [write_text(os.path.join(out, "executed.csv"), buf.getvalue())]
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["t_s", "kind", "status", "iterations", "wall_s", "cpu_s", "accepted"])
+    w.writerow(["t_s", "kind", "status", "iterations", "wall_s", "cpu_s", "accepted", "route"])
     for p in result.plans:
         w.writerow([repr(p.t0), p.kind, p.status, p.iterations, repr(p.seconds), repr(p.cpu_seconds),
-                    "true" if p.accepted else "false"])
+                    "true" if p.accepted else "false", p.route])
     files.append(write_text(os.path.join(out, "replans.csv"), buf.getvalue()))
     return files
 
 
 def cmd_replan(args) -> int:
     from . import plot, replan
+    from .missions import multistart
 
     say = Reporter(args.quiet)
     say(f"pronto-jax replan {args.target} --truth {args.truth}")
@@ -637,28 +640,40 @@ def cmd_replan(args) -> int:
     from .missions.file import load_mission
 
     truth = load_mission(args.truth)
+    if args.starts is not None and args.starts < 1:
+        raise UsageError(f"--starts: expected an integer >= 1, got {args.starts}")
+    if args.fresh_starts < 1:
+        raise UsageError(f"--fresh-starts: expected an integer >= 1, got {args.fresh_starts}")
     settings = replan.ReplanSettings(period=args.period, horizon=args.horizon, max_iter=args.max_iter,
-                                     min_remaining=args.min_remaining, learn_current=not args.no_learn_current)
+                                     min_remaining=args.min_remaining, learn_current=not args.no_learn_current,
+                                     starts=args.starts, fresh_starts=args.fresh_starts)
     if args.json:
         _prepare_file(args.json)
     out = _prepare_dir(args.out or os.path.join("out", f"{name}-replan"))
     say(f"{name}: {_describe(mission)}; truth {truth.name}; a re-plan every {settings.period:g} s "
         f"({settings.horizon} steps, at most {settings.max_iter} Newton iterations)")
-    say("compiling the solves and the truth simulation, then flying the mission ...")
+    starts = mission.tuning.starts if settings.starts is None else settings.starts
+    how = f"a multi-start of {starts} starts" if multistart.applies(mission, starts) else "nothing to choose"
+    say(f"the first plan as pronto-jax solve makes it ({mission.N} steps, {how}), then compiling the re-plans "
+        f"and the truth simulation and flying the mission ...")
 
     def progress(rec):
+        route = f" ({rec.route})" if rec.route else ""
         if rec.kind == "initial":
-            say(f"first plan: {rec.status} after {rec.iterations} iterations ({rec.seconds:.2f} s)")
+            say(f"first plan: {rec.status} after {rec.iterations} iterations{route} ({rec.seconds:.2f} s)")
         elif rec.kind == "fresh":
-            say(f"t = {rec.t0:.2f} s: an obstacle appeared; fresh solve {rec.status} after {rec.iterations} "
-                f"iterations ({rec.seconds * 1e3:.0f} ms)")
+            say(f"t = {rec.t0:.2f} s: an obstacle appeared; solve from scratch {rec.status} after "
+                f"{rec.iterations} iterations{route} ({rec.seconds * 1e3:.0f} ms)")
 
     t0 = time.perf_counter()
     result = replan.replan(mission, truth, period=settings.period, horizon=settings.horizon,
                            max_iter=settings.max_iter, min_remaining=settings.min_remaining,
-                           learn_current=settings.learn_current, progress=progress)
+                           learn_current=settings.learn_current, starts=settings.starts,
+                           fresh_starts=settings.fresh_starts, progress=progress)
     say(f"flown in {time.perf_counter() - t0:.1f} s wall time")
     s = result.summary()
+    if s.get("first_plan_energy_wh") is not None:
+        say(f"first plan: {s['first_plan_energy_wh']:.4f} Wh in the forecast, {result.first_result.message}")
     say(f"{s['replans']} re-plans: median {s['replan_median_s'] * 1e3:.1f} ms ({s['replan_rate_hz']:.0f} per s), "
         f"worst {s['replan_worst_s'] * 1e3:.1f} ms; CPU median {s['replan_cpu_median_s'] * 1e3:.1f} ms")
     say(f"terminal position error {s['terminal_position_error_m']:.3f} m (without re-planning "
@@ -850,11 +865,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_make_ocean)
 
     p = sub.add_parser("replan", help="fly a mission in a truth, re-planning as it goes", formatter_class=fmt,
-                       description="Plan MISSION, fly it in the truth (a second mission file: the same vehicles "
+                       description="Plan MISSION as `pronto-jax solve` does (its N steps, the multi-start: "
+                                   "--starts), fly it in the truth (a second mission file: the same vehicles "
                                    "and goals, its own current, vehicle parameters and obstacles, some with "
                                    "appear_at), re-planning every --period s from the measured state over the "
-                                   "remaining time (warm-started, bounded Newton iterations).  Writes "
-                                   "summary.json, executed.csv, replans.csv, paths.png and replan_times.png.",
+                                   "remaining time (--horizon steps, warm-started, bounded Newton iterations; "
+                                   "from scratch, a multi-start of --fresh-starts guesses, when an obstacle "
+                                   "appears).  Writes summary.json, executed.csv, replans.csv, paths.png and "
+                                   "replan_times.png.",
                        epilog="examples:\n  pronto-jax replan example2 --truth missions/example2_truth.toml\n"
                               "  pronto-jax replan missions/crossing_two_vehicles.toml "
                               "--truth missions/crossing_two_vehicles_truth.toml --out out/crossing\n\n"
@@ -863,13 +881,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("target", metavar="MISSION", help="a scenario name or a mission TOML file (the forecast)")
     p.add_argument("--truth", required=True, metavar="TRUTH", help="the truth's mission TOML file")
     p.add_argument("--period", type=float, default=0.5, metavar="S", help="mission seconds between re-plans (default 0.5)")
-    p.add_argument("--horizon", type=_integer, default=100, metavar="N", help="grid steps of every plan (default 100)")
+    p.add_argument("--horizon", type=_integer, default=100, metavar="N",
+                   help="grid steps of every re-plan (default 100; the first plan has the mission's N, as solve)")
     p.add_argument("--max-iter", type=_integer, default=5, dest="max_iter", metavar="K",
                    help="Newton iterations of a warm-started re-plan (default 5)")
     p.add_argument("--min-remaining", type=float, default=2.0, dest="min_remaining", metavar="S",
                    help="no re-plan with less than S seconds left (default 2)")
     p.add_argument("--no-learn-current", action="store_true", dest="no_learn_current",
                    help="keep the forecast current (do not correct it by the current error met)")
+    p.add_argument("--starts", type=_integer, metavar="K",
+                   help="initial guesses of the first plan's multi-start, as for solve: the ways around the "
+                        "obstacles near the route and of giving way, the best valid plan kept (default: the "
+                        "mission's tuning.starts, 8; 1: the default guess alone)")
+    p.add_argument("--fresh-starts", type=_integer, default=4, dest="fresh_starts", metavar="K",
+                   help="initial guesses of a re-plan made from scratch when an obstacle appears, where there "
+                        "are ways around to choose (default 4; 1: the default guess alone)")
     p.add_argument("--T", type=float, metavar="SECONDS", help="final time (s), for a minimum-time mission file")
     p.add_argument("--out", metavar="DIR", help="output directory (default out/<name>-replan)")
     p.add_argument("--json", metavar="FILE", help="also write the summary alone to FILE")

@@ -5,8 +5,11 @@ obstacles it knows); the vehicles then sail in a *truth* (a second mission of th
 vehicles and goals, with its own current, parameters and obstacles, some of which may
 appear later: ``Obstacle.appear_at``).  :func:`replan` closes the loop:
 
-1. at t = 0 the planner solves the mission from the start over ``[0, T]`` with ``horizon``
-   grid steps (the full barrier continuation, the mission's iteration limit);
+1. at t = 0 the planner makes the plan ``pronto-jax solve`` makes of the forecast
+   (:func:`pronto_jax.missions.solve_mission`: the mission's own ``N`` steps over ``[0, T]``,
+   the multi-start over the ways around the obstacles and of giving way with ``starts``
+   guesses, default the mission's ``tuning.starts``, the best valid plan verified), so the two
+   commands start from the same plan (Example 2: above its obstacle, 0.651 Wh);
 2. between re-plans the vehicles follow the plan's feedback law
    ``u = u_k + K_k (α(t) − x)`` on ``[t_k, t_{k+1})`` (α the cubic Hermite curve of the
    plan, the inputs saturated at the truth's propeller limits; ``verify.resimulate``'s
@@ -14,7 +17,8 @@ appear later: ``Obstacle.appear_at``).  :func:`replan` closes the loop:
 3. every ``period`` s of mission time the planner re-solves from the measured state (the
    simulated truth state, measured exactly) to the goal over the *remaining* time
    ``[t, T]`` with the same ``horizon`` steps, so ``h = (T − t) / horizon`` shrinks as the
-   mission goes on; warm-started from the previous plan interpolated onto the new grid
+   mission goes on (the first plan is first interpolated onto ``horizon`` steps of its own span);
+   warm-started from the previous plan interpolated onto the new grid
    (states linearly, inputs linearly between the left ends of the intervals), at the last
    barrier stage (``Options(first_stage=-1)``) with at most ``max_iter`` Newton iterations;
 4. re-planning stops once less than ``min_remaining`` s are left (default 2 s: ``h`` never
@@ -25,20 +29,31 @@ corrects its forecast current by one uniform offset per vehicle, the mean over t
 the truth's position rates minus the forecast model's at the same states and inputs (on a
 vehicle: the GPS velocity minus the water-relative velocity minus the forecast current).  The
 Medusa current enters the position rates only, so the offset is exact for a uniform current
-error; for Example 2 in the half current (a sheared error) re-planning with it ends 0.35 m from
-the goal, without it 0.93 m.
+error; for Example 2 in the half current (a sheared error) re-planning with it ends 0.37 m from
+the goal, without it 0.97 m.
 
 When an obstacle appears (the planner learns of it at ``appear_at``), that re-plan is a
-fresh solve instead (the mission's guess around every known obstacle from the measured
-state, the full continuation and iteration limit): a warm start through the new obstacle
-cannot be repaired in a few last-stage iterations.  A re-plan whose solve diverged is
-rejected and the previous plan kept.  The solve is assumed to take no mission time (the
+solve from scratch instead (the full continuation and iteration limit, on ``horizon`` steps):
+a warm start through the new obstacle cannot be repaired in a few last-stage iterations.  It
+is a small multi-start where the known obstacles and the other vehicles leave classes to
+choose (:func:`pronto_jax.missions.multistart.applies` from the measured state): at most
+``fresh_starts`` guesses (default 4; :func:`~pronto_jax.missions.multistart.starts_of`, the
+default guess around every known obstacle first), each solved by the same compiled program
+one after another, a wider swing only for a class no start has reached, the cheapest
+converged plan kept (the cost without barrier terms); its class is recorded
+(``PlanRecord.route``, the multi-start's words).  For the two-vehicle crossing
+(``missions/crossing_two_vehicles*.toml``) that re-plan takes about 0.3 s with 4 starts against
+0.07 s for the default guess alone.  The warm re-plans keep the class of the plan they start
+from and run no multi-start, so the re-plan rate is that of one bounded solve.  A re-plan whose
+solve diverged is rejected and the previous plan kept.  The solve is assumed to take no mission time (the
 plan is used from the state it was computed from): the solve times are measured and
 reported instead (``replan_rate_hz``, ``replan_worst_s``).
 
-Every shape is fixed, so the whole loop runs on three compiled programs (the fresh solve,
-the warm-started re-plan, the truth flight), compiled once per mission structure; an
-obstacle the planner does not know yet is in the problem from the start, parked far away
+Every shape is fixed, so the loop runs on a few compiled programs (the first plan's, shared
+with ``pronto-jax solve`` and its executable cache; the from-scratch solve, the warm-started
+re-plan and the truth flight on ``horizon`` steps; the truth flight on the first plan's grid),
+compiled once per mission structure; an obstacle the planner does not know yet is in the
+problem from the start, parked far away
 (its hockey-stick barrier is then exactly zero) until it appears.  The mission's functions
 take the mission time: the re-plan problem's own grid starts at 0, so they are called with
 ``t + t0`` (``params["t0"]``, data), which keeps time-varying currents right.
@@ -60,7 +75,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import discretize
-from .missions import build
+from .missions import build, dispatch, multistart
 from .missions.plan import HEADING_TOL_DEG, POSITION_TOL_M
 from .missions.spec import Mission, check_number
 from .problem import Problem
@@ -74,6 +89,8 @@ DEFAULT_HORIZON = 100
 DEFAULT_MAX_ITER = 5
 DEFAULT_MIN_REMAINING = 2.0
 DEFAULT_SAMPLES = 20
+#: Guesses of the multi-start of a re-plan made from scratch (an obstacle appeared).
+DEFAULT_FRESH_STARTS = 4
 #: Where an obstacle the planner does not know yet waits (m): its hockey-stick barrier
 #: ``−log tanh(‖p − c‖²/D² − 1)`` is exactly 0 there in float64.
 PARKED = 1.0e6
@@ -97,7 +114,10 @@ class ReplanSettings:
     re-plan with less than this many seconds left (> 0); samples: truth samples per flown
     segment (>= 2; a segment is at most ``period`` long); learn_current: correct the
     forecast current by the mean current error met over the last period (see the module
-    notes).
+    notes); starts: guesses of the first plan's multi-start (None: the mission's
+    ``tuning.starts``, as ``pronto-jax solve``; 1: the default guess alone); fresh_starts:
+    guesses of a re-plan made from scratch when an obstacle appears (>= 1; 1: the default
+    guess alone).
     """
 
     period: float = DEFAULT_PERIOD
@@ -106,6 +126,8 @@ class ReplanSettings:
     min_remaining: float = DEFAULT_MIN_REMAINING
     samples: int = DEFAULT_SAMPLES
     learn_current: bool = True
+    starts: Optional[int] = None
+    fresh_starts: int = DEFAULT_FRESH_STARTS
 
     def __post_init__(self):
         if not isinstance(self.learn_current, (bool, np.bool_)):
@@ -115,18 +137,27 @@ class ReplanSettings:
         object.__setattr__(self, "horizon", _positive_int("horizon", self.horizon, 2))
         object.__setattr__(self, "max_iter", _positive_int("max_iter", self.max_iter, 1))
         object.__setattr__(self, "samples", _positive_int("samples", self.samples, 2))
+        if self.starts is not None:
+            object.__setattr__(self, "starts", _positive_int("starts", self.starts, 1))
+        object.__setattr__(self, "fresh_starts", _positive_int("fresh_starts", self.fresh_starts, 1))
 
 
 # -- results -----------------------------------------------------------------------------------
 @dataclasses.dataclass
 class PlanRecord:
-    """One plan of the loop: made at mission time ``t0`` (s), ``kind`` "initial", "replan"
-    (warm-started, bounded) or "fresh" (an obstacle appeared); ``t (N+1,)`` mission times,
-    ``x (V, N+1, 6)``, ``u (V, N, 2)``; ``status`` of its solve, ``iterations``; ``seconds``
-    wall time and ``cpu_seconds`` process CPU time of the re-plan (data preparation,
-    the compiled solve, the results to the host); ``accepted``: flown (a diverged solve is
-    not); ``known_obstacles``: indices into :attr:`ReplanResult.planner_obstacles`;
-    ``current_bias (V, 2)`` m/s: the correction of the forecast current it was made with."""
+    """One plan of the loop: made at mission time ``t0`` (s), ``kind`` "initial" (the solve
+    command's plan, on the mission's ``N`` steps), "replan" (warm-started, bounded) or "fresh"
+    (from scratch: an obstacle appeared); ``t (N+1,)`` mission times, ``x (V, N+1, 6)``,
+    ``u (V, N, 2)``; ``status`` of its solve, ``iterations``; ``seconds`` wall time and
+    ``cpu_seconds`` process CPU time of the re-plan (data preparation, the compiled solves,
+    the results to the host; compiles excluded; for the first plan ``seconds`` is the time in
+    its compiled programs, ``cpu_seconds`` the whole call's, compiles included); ``accepted``:
+    flown (a diverged solve is not); ``known_obstacles``: indices into
+    :attr:`ReplanResult.planner_obstacles`; ``current_bias (V, 2)`` m/s: the correction of the
+    forecast current it was made with; ``route``: the class the plan's multi-start chose, in
+    the multi-start's words (``"obstacle 1 above"``), on the first plan and on the re-plans
+    made from scratch where there were classes to choose; "" where the plan keeps the class it
+    was warm-started from (or had none to choose)."""
 
     t0: float
     kind: str
@@ -141,6 +172,9 @@ class PlanRecord:
     known_obstacles: tuple
     current_bias: np.ndarray = None
     solution: tuple = dataclasses.field(default=None, repr=False)  # stacked (x, u, K) for the next step
+    route: str = ""
+    #: (x, u) stacked on ``horizon`` steps of the plan's span: what the next re-plan is warm-started from
+    seed: tuple = dataclasses.field(default=None, repr=False)
 
 
 @dataclasses.dataclass
@@ -158,7 +192,9 @@ class Flight:
 
 @dataclasses.dataclass
 class ReplanResult:
-    """The outcome of :func:`replan`: the executed flight, every plan, the open-loop flight."""
+    """The outcome of :func:`replan`: the executed flight, every plan, the open-loop flight;
+    ``first_result``: the first plan as :func:`pronto_jax.missions.solve_mission` returned it
+    (a :class:`~pronto_jax.missions.MissionResult`, with the multi-start's ``candidates``)."""
 
     mission: Mission
     truth: Mission
@@ -169,6 +205,7 @@ class ReplanResult:
     planner_obstacles: tuple
     compile_seconds: float
     wall_seconds: float
+    first_result: Optional[object] = dataclasses.field(default=None, repr=False)
 
     # -- figures of merit ------------------------------------------------------------------
     def _errors(self, flight: Flight):
@@ -234,15 +271,26 @@ class ReplanResult:
                                  energy_wh=float(self.executed.energy_wh[i]),
                                  open_loop_terminal_position_error_m=float(pos_ol[i])))
         s = self.settings
+        fr = self.first_result
+        first = {}
+        if fr is not None:
+            cands = getattr(fr, "candidates", None) or []
+            first = dict(first_plan_energy_wh=float(np.sum(fr.energy_wh)),
+                         first_plan_class=multistart.chosen_route(fr) or None, first_plan_valid=bool(fr.valid),
+                         first_plan_message=fr.message, first_plan_N=int(fr.u.shape[1]),
+                         first_plan_starts=len(cands) if cands else 1,
+                         first_plan_candidates=[c.as_dict() for c in cands])
         return dict(
             mission=self.mission.name, truth=self.truth.name, T=float(self.mission.T),
             period_s=s.period, horizon=s.horizon, max_iter=s.max_iter, min_remaining_s=s.min_remaining,
+            starts=s.starts, fresh_starts=s.fresh_starts, **first,
             replans=len(re), fresh_replans=sum(p.kind == "fresh" for p in re),
             rejected_replans=sum(not p.accepted for p in re), replan_status=statuses,
             replan_rate_hz=(1.0 / med) if med > 0 else None,
             replan_median_s=med, replan_worst_s=float(np.max(wall)),
             replan_worst_warm_s=float(np.max(warm)) if warm.size else None,
             replan_cpu_median_s=float(np.median(cpu)), replan_cpu_worst_s=float(np.max(cpu)),
+            fresh_replan_routes=[p.route for p in re if p.kind == "fresh"],
             initial_solve_s=float(self.plans[0].seconds), compile_s=float(self.compile_seconds),
             wall_s=float(self.wall_seconds),
             reached=reached, constraints_held=bool(held),
@@ -451,39 +499,93 @@ class _Loop:
         self.compile_seconds += w
         return exe, w, (time.process_time() - c0) if w else 0.0
 
+    def initial(self):
+        """The first plan: the plan ``pronto-jax solve`` makes of the forecast at t = 0
+        (:func:`pronto_jax.missions.solve_mission` with ``settings.starts``, on the mission's
+        own grid), as ``(PlanRecord, MissionResult)``."""
+        known = self.known(0.0)
+        mission = self.mission
+        if not np.all(known[:len(mission.obstacles)]):  # an obstacle of the forecast that appears later
+            mission = mission.replace(obstacles=tuple(o for o, k in zip(mission.obstacles, known) if k))
+        w0, c0 = time.perf_counter(), time.process_time()
+        res = dispatch.solve_mission(mission, starts=self.s.starts)
+        wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+        comp = float(res.compile_seconds) if math.isfinite(res.compile_seconds) else 0.0
+        self.compile_seconds += comp
+        run = float(res.solve_seconds) if math.isfinite(res.solve_seconds) else max(wall - comp, 0.0)
+        sol = res.solution
+        x, u, K = np.asarray(sol.x), np.asarray(sol.u), np.asarray(sol.K)
+        ok = res.status != STATUS_NAMES[Status.DIVERGED] and np.all(np.isfinite(x)) and np.all(np.isfinite(u))
+        rec = PlanRecord(t0=0.0, kind="initial", t=np.asarray(res.t, dtype=float), x=np.asarray(res.x),
+                         u=np.asarray(res.u), status=res.status, iterations=int(res.iterations), seconds=run,
+                         cpu_seconds=cpu, accepted=bool(ok),
+                         known_obstacles=tuple(int(j) for j in np.flatnonzero(known)),
+                         current_bias=self.bias.copy(), solution=(jnp.asarray(x), jnp.asarray(u), jnp.asarray(K)),
+                         route=multistart.chosen_route(res),
+                         seed=tuple(jnp.asarray(a) for a in _onto(x, u, self.s.horizon)))
+        return rec, res
+
     def fresh(self, t, x0, kind):
-        """A solve from the mission's guess at the measured state ``x0`` (time ``t``)."""
+        """A solve from scratch at the measured state ``x0`` (time ``t``): the mission's guess
+        around every known obstacle, and where the known obstacles and the other vehicles leave
+        classes to choose, up to ``settings.fresh_starts`` guesses of a multi-start, each solved
+        by the same compiled program; the cheapest converged plan is kept (see the module notes)."""
         w0, c0 = time.perf_counter(), time.process_time()
         known = self.known(t)
         gm = self.plan_mission.replace(obstacles=tuple(o for o, k in zip(self.obstacles, known) if k))
-        gx, gu = build.guess(gm, self.T - t, x0=x0)
         prob = _with(self.base, jnp.asarray(x0), jnp.asarray(self.T - t), self.params(t))
-        exe, cw, cc = self._exe(_fresh_program, (prob, gx, gu), dict(options=self.opts_fresh))
-        return self._record(kind, t, known, exe(prob, gx, gu), (w0 + cw, c0 + cc))
+        S = self.s.fresh_starts
+        decs, starts = [], [None]
+        if S > 1 and multistart.applies(gm, S, x0=x0):
+            decs, starts = multistart.starts_of(gm, S, x0=x0)
+            starts = [st for st in starts if st.kind != "padding"]  # repeats of the default: not solved again
+        cw = cc = 0.0
+        best, reached = None, set()
+        for st in starts:
+            if st is not None and st.kind == "wider" and st.sides in reached:
+                continue  # wider swings only for a class not reached yet
+            gx, gu = build.guess(gm, self.T - t, x0=x0, bumps=None if st is None else st.bumps)
+            exe, w, c = self._exe(_fresh_program, (prob, gx, gu), dict(options=self.opts_fresh))
+            cw, cc = cw + w, cc + c
+            sol = exe(prob, gx, gu)
+            if not decs:
+                best = (sol, ())
+                break
+            sides = _sides(gm, decs, np.asarray(sol.x), x0)
+            raw = float(sol.raw_cost)
+            score = raw if bool(sol.converged) and np.isfinite(raw) else math.inf
+            if math.isfinite(score):
+                reached.add(sides)
+            if best is None or score < best[2]:
+                best = (sol, sides, score)
+        sol, sides = best[0], best[1]
+        route = multistart.class_words(gm, decs, list(sides), x0=x0) if decs else ""
+        return self._record(kind, t, known, sol, (w0 + cw, c0 + cc), route=route)
 
     def warm(self, t, x0, prev):
         """The bounded re-plan from ``x0`` at ``t``, warm-started from the plan ``prev``."""
         w0, c0 = time.perf_counter(), time.process_time()
         known = self.known(t)
         prob = _with(self.base, jnp.asarray(x0), jnp.asarray(self.T - t), self.params(t))
-        px, pu, _ = prev.solution
+        px, pu = prev.seed
         args = (prob, px, pu, jnp.asarray(prev.t0), jnp.asarray(self.T - prev.t0))
         exe, cw, cc = self._exe(_replan_program, args, dict(options=self.opts_replan))
         return self._record("replan", t, known, exe(*args), (w0 + cw, c0 + cc))
 
-    def _record(self, kind, t, known, sol, started):
+    def _record(self, kind, t, known, sol, started, route=""):
         x, u, K = np.asarray(sol.x), np.asarray(sol.u), np.asarray(sol.K)
         status, iters = int(sol.status), int(sol.iterations)
         wall, cpu = time.perf_counter() - started[0], time.process_time() - started[1]
         ok = status != Status.DIVERGED and np.all(np.isfinite(x)) and np.all(np.isfinite(u))
         N = self.s.horizon
+        xs, us = jnp.asarray(x), jnp.asarray(u)
         return PlanRecord(t0=float(t), kind=kind, t=float(t) + (self.T - float(t)) * np.linspace(0.0, 1.0, N + 1),
                           x=x.reshape(N + 1, self.V, NX).transpose(1, 0, 2),
                           u=u.reshape(N, self.V, NU).transpose(1, 0, 2), status=STATUS_NAMES[status],
                           iterations=iters, seconds=wall, cpu_seconds=cpu, accepted=bool(ok),
                           known_obstacles=tuple(int(j) for j in np.flatnonzero(known)),
-                          current_bias=self.bias.copy(),
-                          solution=(jnp.asarray(x), jnp.asarray(u), jnp.asarray(K)))
+                          current_bias=self.bias.copy(), solution=(xs, us, jnp.asarray(K)), route=route,
+                          seed=(xs, us))
 
     # -- flying ----------------------------------------------------------------------------
     def fly(self, plan: PlanRecord, y0, t_a, t_b):
@@ -506,6 +608,39 @@ class _Loop:
         return out, y0
 
 
+def _onto(x, u, N):
+    """A plan ``x (M+1, n)``, ``u (M, m)`` interpolated onto ``N`` steps of its own span, as
+    :func:`shift_plan` interpolates (states linearly, inputs linearly between the interval
+    starts); NumPy, host data.  The first plan (the mission's grid) seeds the re-plans so."""
+    M = u.shape[0]
+    if M == N:
+        return x, u
+    a, b = np.linspace(0.0, 1.0, M + 1), np.linspace(0.0, 1.0, N + 1)
+    xs = np.stack([np.interp(b, a, col) for col in x.T], axis=1)
+    us = np.stack([np.interp(b[:-1], a[:-1], col) for col in u.T], axis=1)
+    return xs, us
+
+
+def _sides(mission, decs, x, x0):
+    """The side (+1 / −1, :class:`pronto_jax.missions.multistart.Decision`'s) of every decision
+    that the plan ``x (N+1, 6V)`` takes, by the multi-start's own class bits."""
+    st = build.structure_of(mission)
+    rows = np.zeros((st.n_obstacles, 3))
+    rows[:, 2] = 1.0
+    for o, ob in enumerate(mission.obstacles):
+        rows[o] = (ob.center[0], ob.center[1], ob.clearance_radius)
+    params = dict(obstacles=rows, obstacle_active=(np.arange(st.n_obstacles) < len(mission.obstacles)).astype(float))
+    stbd = multistart._routes(mission, x0, None)[4]
+    bits = multistart._class_bits(st, _Params(params), x, stbd, xp=np)
+    return tuple(1 if bits[d.slot] else -1 for d in decs)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Params:
+    """What :func:`multistart._class_bits` reads of a problem: its ``params``."""
+    params: dict
+
+
 def _join(segments, V):
     ts = [segments[0][0][:1]] + [s[0][1:] for s in segments]
     ys = [segments[0][1][:1]] + [s[1][1:] for s in segments]
@@ -520,8 +655,15 @@ def _join(segments, V):
 def replan(mission: Mission, truth: Optional[Mission] = None, *, period: float = DEFAULT_PERIOD,
            horizon: int = DEFAULT_HORIZON, max_iter: int = DEFAULT_MAX_ITER,
            min_remaining: float = DEFAULT_MIN_REMAINING, samples: int = DEFAULT_SAMPLES,
-           learn_current: bool = True, progress: Optional[Callable] = None) -> ReplanResult:
+           learn_current: bool = True, starts: Optional[int] = None, fresh_starts: int = DEFAULT_FRESH_STARTS,
+           progress: Optional[Callable] = None) -> ReplanResult:
     """Fly ``mission`` in ``truth`` (default: the mission itself) re-planning every ``period`` s.
+
+    The first plan is the one ``pronto-jax solve`` returns for the mission
+    (:func:`pronto_jax.missions.solve_mission`: its ``N`` steps, the multi-start with
+    ``starts`` guesses); the re-plans have ``horizon`` steps, warm-started from the plan before
+    them, or made from scratch (a multi-start of ``fresh_starts`` guesses where there are
+    classes to choose) when an obstacle appears.
 
     Args:
         mission: what the planner believes (an energy mission with a final time ``T``, no
@@ -529,14 +671,17 @@ def replan(mission: Mission, truth: Optional[Mission] = None, *, period: float =
         truth: the same vehicles (starts) and goals, with its own current, vehicle
             parameters and obstacles; an obstacle with ``appear_at`` is there from that
             time, and the planner learns of it then.  Its T, N, tuning are not used.
-        period, horizon, max_iter, min_remaining, samples, learn_current: :class:`ReplanSettings`.
+        period, horizon, max_iter, min_remaining, samples, learn_current, starts, fresh_starts:
+            :class:`ReplanSettings` (``starts`` None: the mission's ``tuning.starts``).
         progress: called as ``progress(plan_record)`` after every plan.
 
-    Returns a :class:`ReplanResult` (``summary()`` for the numbers).  Bad input raises
-    ``ValueError`` naming the argument.
+    Returns a :class:`ReplanResult` (``summary()`` for the numbers; ``first_result`` the first
+    plan's :class:`~pronto_jax.missions.MissionResult`).  Bad input raises ``ValueError``
+    naming the argument.
     """
     settings = ReplanSettings(period=period, horizon=horizon, max_iter=max_iter, min_remaining=min_remaining,
-                              samples=samples, learn_current=learn_current)
+                              samples=samples, learn_current=learn_current, starts=starts,
+                              fresh_starts=fresh_starts)
     truth = mission if truth is None else truth
     _check_missions(mission, truth)
     if settings.min_remaining >= mission.T:
@@ -548,7 +693,7 @@ def replan(mission: Mission, truth: Optional[Mission] = None, *, period: float =
     x0 = build.initial_state(mission)
     y = np.concatenate([x0, np.zeros(3 * V)])
 
-    plan = loop.fresh(0.0, x0, "initial")
+    plan, first_result = loop.initial()
     plans = [plan]
     if progress is not None:
         progress(plan)
@@ -582,4 +727,4 @@ def replan(mission: Mission, truth: Optional[Mission] = None, *, period: float =
     open_loop = _join(ol_segments, V)
     return ReplanResult(mission=mission, truth=truth, settings=settings, executed=executed, open_loop=open_loop,
                         plans=plans, planner_obstacles=loop.obstacles, compile_seconds=loop.compile_seconds,
-                        wall_seconds=time.perf_counter() - wall0)
+                        wall_seconds=time.perf_counter() - wall0, first_result=first_result)

@@ -44,8 +44,9 @@ def small_mission(**changes):
 
 @pytest.fixture(scope="module")
 def same_truth():
-    """The small mission flown in itself (truth = forecast)."""
-    return replan.replan(small_mission(), horizon=HORIZON, period=1.0, min_remaining=2.0)
+    """The small mission flown in itself (truth = forecast); on HORIZON steps, so that the first
+    plan (the solve command's, on the mission's N) has the re-plans' grid."""
+    return replan.replan(small_mission(N=HORIZON), horizon=HORIZON, period=1.0, min_remaining=2.0)
 
 
 # -- pieces ----------------------------------------------------------------------------------------
