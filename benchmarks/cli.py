@@ -31,6 +31,10 @@ from .targets import targets
 from .timing import BUDGET_S, ProntoCache, log
 
 
+#: The ``--case`` of :mod:`pronto_bench.time_to_plan` (every scenario and mission file, from the shell).
+TIME_TO_PLAN = "time-to-plan"
+
+
 def _ints(text):
     """A comma-separated list of integers (``--Ns 250,500``)."""
     return tuple(int(v) for v in text.split(",") if v.strip())
@@ -39,7 +43,7 @@ def _ints(text):
 def parse_args(argv):
     """The command line of ``pronto-bench``."""
     from_cases = ("example1-energy", "example2-energy", "example3-energy", "example4-leg1-energy", "example1-time",
-                  "example3-time")
+                  "example3-time", TIME_TO_PLAN)
     ap = argparse.ArgumentParser(prog="pronto-bench", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     ap.add_argument("--quick", action="store_true",
@@ -112,7 +116,7 @@ def main(argv=None) -> int:
 
     q = args.quick
     repeats = args.repeats if args.repeats is not None else (2 if q else 3)
-    names = args.case or (["example1-energy"] if q else list(cases_mod.CASES))
+    names = args.case or (["example1-energy"] if q else [*cases_mod.CASES, TIME_TO_PLAN])
     N_case = args.N if args.N is not None else (250 if q else None)
     first_order = args.first_order or ("none" if q else "lbfgs")
     hard = not args.no_hard and not q
@@ -141,6 +145,10 @@ def main(argv=None) -> int:
             errors.append(dict(part=label, error=repr(err), traceback=traceback.format_exc()[-3000:]))
             return None
 
+    if TIME_TO_PLAN in names:
+        from . import time_to_plan as ttp_mod
+        names = [n for n in names if n != TIME_TO_PLAN]
+        res["time_to_plan"] = guarded(TIME_TO_PLAN, lambda: ttp_mod.measure(log=log))
     for name in names:
         case = cases_mod.CASES[name]
         if isinstance(case, cases_mod.EnergyCase):
@@ -183,11 +191,15 @@ def main(argv=None) -> int:
         res["against"] = guarded("against", lambda: against_mod.compare(
             args.against, rounds=args.against_rounds, repeats=max(repeats, 3), startup=do_startup, log=log))
     res["targets"] = targets(res)
+    if "time_to_plan" in res:
+        res["targets"].append(ttp_mod.target(res["time_to_plan"]))
     if "replan" in res:
         res["targets"].append(replan_mod.target(res["replan"]))
     res["meta"]["total_seconds"] = time.perf_counter() - t_start
     res["meta"]["uptime_end"] = machine()["uptime"]
     md = markdown(res)
+    if res.get("time_to_plan"):
+        md += "\n\n" + ttp_mod.markdown(res["time_to_plan"])
     if res.get("replan"):
         md += "\n\n" + replan_mod.markdown(res["replan"])
     if res.get("against"):

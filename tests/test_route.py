@@ -259,8 +259,8 @@ def test_example4_route_holds_the_formation_without_loops(example4_energy):
 @pytest.mark.slow
 @pytest.mark.xdist_group("example4-legs")  # one worker compiles the chain's programs, not two at once
 def test_example4_minimum_time_route_against_the_legs():
-    """Slow (two minimum-time searches, the chain on 4 × 300 steps): the route's minimum time beside
-    the leg-by-leg chain's."""
+    """Slow (the chain on 4 × 300 steps, a search over T): the route's minimum time in one solve
+    beside the leg-by-leg chain's and the route's own search."""
     res = solve_mission(examples.example4("time"))
     legs = solve_mission(examples.example4("time", mode="legs"))
     assert res.valid, res.message
@@ -275,10 +275,15 @@ def test_example4_minimum_time_route_against_the_legs():
     assert turn[1:].max() < turn_legs[1:].max()
     assert turn[1] <= 1.5 * turn[0] and turn[2] <= 1.5 * turn[0], turn
     assert 270.0 - 1.0 <= turn[0] < 400.0  # three corners and the last leg's heading, no more
-    assert res.solves == len(res.searched_T) + 1 and res.message == "valid plan"  # the smoothing re-solve kept
+    assert res.solves == 1 and res.searched_T is None and res.message == "valid plan"  # one free-time solve
     assert res.T < legs.T  # no stop-and-turn at the corners
-    Ts, ok = np.asarray(res.searched_T), np.asarray(res.searched_valid)
-    assert not ok[Ts < res.T - 1e-9].any() and (~ok & (Ts >= res.T - 1.0)).any()  # a real bracket
+    # the search over T (fixed-T plans, smoothed at the T found) against the one solve: its smallest
+    # valid T is a bracket's top; the one solve trades 0.3 of the smoothing weights against T
+    search = route.solve_route_time(examples.example4("time"), strategy="bisect")
+    assert search.valid, search.message
+    Ts, ok = np.asarray(search.searched_T), np.asarray(search.searched_valid)
+    assert not ok[Ts < search.T - 1e-9].any() and (~ok & (Ts >= search.T - 1.0)).any()  # a real bracket
+    assert search.T - 1.0 < res.T < 1.03 * search.T, (res.T, search.T)
 
 
 # -- free leg durations: the time warp -----------------------------------------------------------

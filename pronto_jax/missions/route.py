@@ -97,13 +97,14 @@ class RouteStructure(NamedTuple):
     n_passages: int  # intermediate way-points (the last is the goal)
     formation: bool  # formation tolerance constraints (several vehicles in formation)
     warp: bool = False  # the time warp of free leg durations (a route with passages, legs "free")
+    time_free: bool = False  # minimum time in one solve: the physical time scale free (TIME_SCALE)
 
 
-def structure_of(mission: Mission) -> RouteStructure:
+def structure_of(mission: Mission, *, time_free: bool = False) -> RouteStructure:
     st = build.structure_of(mission)
     J = len(mission.waypoints) - 1
     return RouteStructure(st, J, st.leader is not None and mission.n_vehicles > 1,
-                          J > 0 and mission.waypoint_legs == "free")
+                          J > 0 and mission.waypoint_legs == "free", bool(time_free))
 
 
 # -- the time warp: free leg durations on a fixed grid ---------------------------------------
@@ -140,6 +141,19 @@ def _raw_warp(t, tau, v):
     return jnp.sum(s * (v[:-1] + 0.5 * slope * s))
 
 
+#: The share of the smoothing weights (``tuning.time_yaw_rate_weight``, ``time_alignment_weight``)
+#: in a route's one-solve minimum time.  There they trade against T itself (a search re-solved at its
+#: T without changing it): Example 4 took 119.4 s without them, its followers turning up to 1.5 times
+#: the leader's 286 deg (heading wiggles at the corners); 121.1 s with the full weights (341 deg);
+#: 120.2 s with 0.3 of them (371 deg, the formation within 0.53 m of its 1 m).  The search found
+#: 117.7 s (to its 0.9 s resolution) in eight solves.
+FREE_TIME_SMOOTHING = 0.3
+
+#: The params key of a minimum-time route's free log time scale ``s``: physical time ``e^s φ(t)``,
+#: so the route takes ``e^s T`` (``T`` the problem's nominal final time).
+TIME_SCALE = "route_log_time_scale"
+
+
 def warp(t, p, n_passages):
     """``(φ(t), σ(t))``: the physical time at nominal time ``t`` and its rate ``σ = dφ/dt``.
 
@@ -149,13 +163,29 @@ def warp(t, p, n_passages):
     inside every RK step.  All ``a = 1`` gives ``φ(t) = t``, ``σ = 1``.
     """
     tau, v = _rate_nodes(p, n_passages)
-    scale = tau[-1] / _raw_warp(tau[-1], tau, v)
+    scale = tau[-1] / _raw_warp(tau[-1], tau, v) * _time_scale(p)
     return scale * _raw_warp(t, tau, v), scale * jnp.interp(t, tau, v)
 
 
-def physical_times(t, p, n_passages):
-    """``φ(t)`` for an array of nominal times ``t`` (the grid, the re-simulation's samples)."""
-    return jax.vmap(lambda tk: warp(tk, p, n_passages)[0])(jnp.ravel(t)).reshape(jnp.shape(t))
+def _time_scale(p):
+    """``e^s`` of a minimum-time route's free time scale (:data:`TIME_SCALE`), else 1."""
+    return jnp.exp(p[TIME_SCALE]) if TIME_SCALE in p else 1.0
+
+
+def phys(t, p, st: RouteStructure):
+    """``(φ(t), σ(t))``: the physical time at nominal time ``t`` and its rate, with the warp of
+    free legs and a minimum-time route's time scale; ``(t, 1)`` without either."""
+    if st.warp:
+        return warp(t, p, st.n_passages)
+    k = _time_scale(p)
+    return k * t, k * jnp.ones_like(t)
+
+
+def physical_times(t, p, n_passages, st: Optional[RouteStructure] = None):
+    """``φ(t)`` for an array of nominal times ``t`` (the grid, the re-simulation's samples):
+    :func:`warp`, or :func:`phys` of the structure ``st`` when given."""
+    one = (lambda tk: warp(tk, p, n_passages)[0]) if st is None else (lambda tk: phys(tk, p, st)[0])
+    return jax.vmap(one)(jnp.ravel(t)).reshape(jnp.shape(t))
 
 
 def _leader(st: RouteStructure) -> int:
@@ -172,16 +202,11 @@ def functions(st: RouteStructure):
     J = st.n_passages
 
     def end_places(x, p):
-        """Every vehicle's place at the end: about (w_J, ψ_J), or the leader's own ψ(T) if ψ_J is free."""
-        psi = jnp.where(p["head_free"] > 0, x[lead, medusa.IPSI], p["end_heading"])
-        pose = jnp.concatenate([p["end"], psi[None]])
-        if st.formation:
-            return formation_places(pose, p["offsets"])
-        return jnp.broadcast_to(p["end"], (V, 2))
+        return _end_places(x, p, st)
 
-    def phys(t, p):
-        """``(φ(t), σ(t))``, or ``(t, 1)`` without the warp."""
-        return warp(t, p, J) if st.warp else (t, 1.0)
+    def at(t, p):
+        """``(φ(t), σ(t))`` (:func:`phys`)."""
+        return phys(t, p, st)
 
     def m(X, p):
         x = X.reshape(V, NX)
@@ -198,20 +223,20 @@ def functions(st: RouteStructure):
             val = val + p["alignment_weight"] * jnp.sum(2.0 * (1.0 - jnp.cos(dpsi)))
         return val
 
-    if st.warp:
+    if st.warp or st.time_free:
         def f_route(X, U, t, p):  # dx/dt = σ(t) f(x, u, φ(t))
-            tp, rate = warp(t, p, J)
+            tp, rate = at(t, p)
             return rate * f(X, U, tp, p)
 
         def l_route(X, U, t, p):  # h l_route = (φ(t + h) − φ(t)) l: the physical step's cost
-            tp = warp(t, p, J)[0]
-            return (warp(t + p["h"], p, J)[0] - tp) / p["h"] * l_plain(X, U, tp, p)
+            tp = at(t, p)[0]
+            return (at(t + p["h"], p)[0] - tp) / p["h"] * l_plain(X, U, tp, p)
     else:
         f_route, l_route = f, l_plain
 
     def c(X, U, t, p):
         x = X.reshape(V, NX)
-        parts = [c_base(X, U, phys(t, p)[0], p)]  # obstacles at physical time; passages at nominal t
+        parts = [c_base(X, U, at(t, p)[0], p)]  # obstacles at physical time; passages at nominal t
         if st.formation:
             target = formation_places(x[lead, :3], p["offsets"])
             e = x[followers, :2] - target[followers]
@@ -234,6 +259,39 @@ def functions(st: RouteStructure):
     except exec_cache.Uncacheable:  # a user's own current field: traced in every process
         pass
     return f_route, l_route, m, c, hockey
+
+
+def _end_places(x, p, st: RouteStructure):
+    """Every vehicle's place ``(V, 2)`` at the end, for states ``x (V, 6)``: about (w_J, ψ_J), or
+    the leader's own ψ(T) if ψ_J is free."""
+    V = st.base.n_vehicles
+    psi = jnp.where(p["head_free"] > 0, x[_leader(st), medusa.IPSI], p["end_heading"])
+    pose = jnp.concatenate([p["end"], psi[None]])
+    if st.formation:
+        return formation_places(pose, p["offsets"])
+    return jnp.broadcast_to(p["end"], (V, 2))
+
+
+@functools.lru_cache(maxsize=None)
+def terminal_constraints(st: RouteStructure):
+    """``g(X, p) -> (2V,)`` of a minimum-time route: every vehicle within ``p["tol_pos"]`` of its
+    end place and, where the last way-point has a heading, within ``p["tol_head"]`` of it
+    (feasible where ``>= 0``; the heading rows are 1 when it is free)."""
+    V = st.base.n_vehicles
+
+    def g(X, p):
+        x = X.reshape(V, NX)
+        dp = x[:, :2] - _end_places(x, p, st)
+        pos = 1.0 - jnp.sum(dp * dp, axis=1) / p["tol_pos"] ** 2
+        ct = jnp.cos(p["tol_head"])
+        head = (jnp.cos(x[:, medusa.IPSI] - p["end_heading"]) - ct) / (1.0 - ct)
+        return jnp.concatenate([pos, jnp.where(p["head_free"] > 0, 1.0, head)])
+
+    try:
+        g.__pronto_key__ = f"pronto_jax.missions.route.terminal_constraints[{exec_cache.describe(st)}]"
+    except exec_cache.Uncacheable:
+        pass
+    return g
 
 
 # -- the route's numbers ---------------------------------------------------------------------
@@ -334,24 +392,50 @@ def route_goals(mission: Mission) -> np.ndarray:
 
 
 def build_route(mission: Mission, T: float, *, objective: Optional[str] = None,
-                smooth: Optional[bool] = None, rates=None) -> Problem:
+                smooth: Optional[bool] = None, rates=None, T_bounds=None) -> Problem:
     """The PRONTO problem of the whole route at final time ``T`` (``smooth``, ``rates``:
     :func:`route_params`); with free legs (``mission.waypoint_legs``) the log leg rates are
-    free parameters in :data:`LOG_RATE_BOUNDS` (``rates`` their start)."""
+    free parameters in :data:`LOG_RATE_BOUNDS` (``rates`` their start).
+
+    ``T_bounds = (lo, hi)``: minimum time in one solve.  The route's physical time is scaled
+    by ``e^s`` (:data:`TIME_SCALE`, free in ``[log(lo/T), log(hi/T)]``, from 0), its running cost
+    is 1 per physical second plus ``tuning.time_energy_weight`` × power (:mod:`.mintime`'s),
+    and its end is a constraint instead of a cost: every vehicle within
+    ``mintime.TIME_POSITION_TOL_M`` (or the last radius less the plan margin) of its place and
+    ``mintime.TIME_HEADING_TOL_DEG`` of the last heading if it has one
+    (:func:`terminal_constraints`).  The route then takes ``e^{s*} T``."""
     if not mission.waypoints:
         raise ValueError("waypoints: a route needs at least one way-point")
-    st = structure_of(mission)
+    st = structure_of(mission, time_free=T_bounds is not None)
     f, l, m, c, hockey = functions(st)
     V = mission.n_vehicles
-    params = route_params(mission, T, objective=objective, smooth=smooth, rates=rates)
-    legs = {nm: LOG_RATE_BOUNDS for nm in leg_rate_names(st.n_passages)} if st.warp else None
-    if legs:
+    params = route_params(mission, T, objective="time" if T_bounds is not None else objective, smooth=smooth,
+                          rates=rates)
+    free_params = {nm: LOG_RATE_BOUNDS for nm in leg_rate_names(st.n_passages)} if st.warp else {}
+    terminal = None
+    if T_bounds is not None:
+        from .mintime import TIME_HEADING_TOL_DEG, TIME_POSITION_TOL_M
+        lo_T, hi_T = (float(b) for b in T_bounds)
+        if not 0 < lo_T < hi_T or not lo_T < float(T) < hi_T:
+            raise ValueError(f"T_bounds: expected 0 < lo < T = {float(T):g} < hi, got {T_bounds!r}")
+        free_params[TIME_SCALE] = (math.log(lo_T / float(T)), math.log(hi_T / float(T)))
+        params[TIME_SCALE] = jnp.asarray(0.0, dtype=jnp.float64)
+        params["time_weight"] = jnp.asarray(1.0, dtype=jnp.float64)
+        for nm in ("yaw_rate_weight", "alignment_weight"):  # smoothing trades against T here
+            params[nm] = FREE_TIME_SMOOTHING * params[nm]
+        params["w_pos"] = jnp.zeros_like(params["w_pos"])
+        params["w_head"] = jnp.zeros_like(params["w_head"])
+        end_r = _shrunk(mission.waypoints[-1].radius, mission.tuning.plan_margin)
+        params["tol_pos"] = jnp.asarray(min(TIME_POSITION_TOL_M, end_r), dtype=jnp.float64)
+        params["tol_head"] = jnp.asarray(math.radians(TIME_HEADING_TOL_DEG), dtype=jnp.float64)
+        terminal = terminal_constraints(st)
+    for nm in leg_rate_names(st.n_passages) if st.warp else ():  # a start on or past a bound moved inside
         lo, hi = LOG_RATE_BOUNDS
-        for nm in legs:  # a start on or past a bound (e.g. a previous optimum) moved inside
-            params[nm] = jnp.clip(params[nm], lo + 1e-3 * (hi - lo), hi - 1e-3 * (hi - lo))
+        params[nm] = jnp.clip(params[nm], lo + 1e-3 * (hi - lo), hi - 1e-3 * (hi - lo))
     return Problem(f, l, m, build.initial_state(mission), T, mission.N, params,
                    constraints=c, n_inputs=NU * V, hockey_stick=hockey,
-                   separable=build.vehicle_blocks(V) if V > 1 else None, free=legs)
+                   separable=build.vehicle_blocks(V) if V > 1 else None, free=free_params or None,
+                   terminal_constraints=terminal)
 
 
 def check_memory(mission: Mission, *, batch: int = 1) -> int:
@@ -516,12 +600,12 @@ def route_metrics(st: RouteStructure, problem: Problem, sol, resim):
     """:func:`plan.plan_metrics` with the route's end, passages and formation (arrays)."""
     V, lead = st.base.n_vehicles, _leader(st)
     p = problem.params
-    if st.warp:  # the grid's and the re-simulation's physical times φ(t)
-        t_g, t_r = physical_times(sol.t, p, st.n_passages), physical_times(resim.t, p, st.n_passages)
+    if st.warp or st.time_free:  # the grid's and the re-simulation's physical times φ(t)
+        t_g, t_r = physical_times(sol.t, p, st.n_passages, st), physical_times(resim.t, p, st.n_passages, st)
     else:
         t_g, t_r = sol.t, resim.t
     m = plan.plan_metrics(st.base, problem, dataclasses.replace(sol, t=t_g), dataclasses.replace(resim, t=t_r))
-    if st.warp:  # energy over the physical steps φ(t_{k+1}) − φ(t_k), inputs held on each
+    if st.warp or st.time_free:  # energy over the physical steps φ(t_{k+1}) − φ(t_k), inputs held on each
         dt = jnp.diff(t_g)
         m["energy_wh"] = jax.vmap(
             lambda uu, vp: jnp.sum(dt * jax.vmap(medusa.power, (0, None))(uu, vp)) / 3600.0,
@@ -591,8 +675,8 @@ def _batch(problems, gx, gu, *, structure, options):
     return jax.vmap(lambda pr, x, u: _check(structure, pr, (x, u), options))(problems, gx, gu)
 
 
-def _problem(mission, T, objective, smooth=False, rates=None):
-    prob = build_route(mission, T, objective=objective, smooth=smooth, rates=rates)
+def _problem(mission, T, objective, smooth=False, rates=None, T_bounds=None):
+    prob = build_route(mission, T, objective=objective, smooth=smooth, rates=rates, T_bounds=T_bounds)
     p = dict(prob.params)
     p["end_radius"] = jnp.asarray(mission.waypoints[-1].radius, dtype=jnp.float64)
     if len(mission.waypoints) > 1:
@@ -639,11 +723,14 @@ def _result(mission, objective, T, out, timing, **extra):
     return res
 
 
-def _run_one(mission, T, objective, *, search, clock, smooth=False, start=None, rates=None):
-    st = structure_of(mission)
-    prob = _problem(mission, T, objective, smooth, rates)
+def _run_one(mission, T, objective, *, search, clock, smooth=False, start=None, rates=None, T_bounds=None):
+    st = structure_of(mission, time_free=T_bounds is not None)
+    prob = _problem(mission, T, objective, smooth, rates, T_bounds)
     g = guess(mission, T) if start is None else start
-    opts = build.options(mission, search=search)
+    if T_bounds is not None:  # mintime's schedule, the mission's regulator (see route_time_options)
+        opts = route_time_options(mission)
+    else:
+        opts = build.options(mission, search=search)
     exe, compile_s = plan._compiled(_single, (prob, g), dict(structure=st, options=opts))
     t0 = time.perf_counter()
     out = exe(prob, g)
@@ -701,11 +788,41 @@ def _smooth(mission, T, out, clock):
     return out, 1, " (the smoothing re-solve at this T was not valid: the search's plan)"
 
 
-def solve_route_time(mission: Mission, *, T_bounds=None, batch: int = plan.DEFAULT_BATCH,
-                     strategy: str = "auto") -> plan.MissionResult:
-    """Minimum time of the whole route: the smallest valid T in ``T_bounds`` (default the mission's).
+def route_time_options(mission: Mission):
+    """The options of a route's one-solve minimum time: :func:`.mintime.time_options` (its barrier
+    schedule and tolerances) with the mission's own regulator input weight ``R_r``.  Its tighter
+    ``R_r = 3e-4`` made the projection of Example 4's guess diverge at once; with the mission's
+    1e-2 the solve converges in 75 iterations."""
+    from .mintime import time_options
 
-    The search of :func:`plan.solve_time` (the same coarse grid of ``batch`` values and
+    return time_options(mission).replace(R_r=build.options(mission).R_r)
+
+
+def solve_route_free_time(mission: Mission, *, T_bounds=None) -> plan.MissionResult:
+    """Minimum time of the whole route in one solve: its time scale free (:func:`build_route`
+    with ``T_bounds``, default the mission's), from the route's guess at the middle of the
+    bounds, with the smoothing terms of :func:`route_params`; verified, ``solves = 1``."""
+    lo, hi = (float(v) for v in (mission.T_bounds if T_bounds is None else T_bounds))
+    check_memory(mission)
+    T0 = 0.5 * (lo + hi)
+    clock = {}
+    out = _run_one(mission, T0, "time", search=False, clock=clock, smooth=True, T_bounds=(lo, hi))
+    T_star = T0 * math.exp(float(out[0].theta[TIME_SCALE]))
+    res = _result(mission, "time", T_star, out, (clock["compile"], clock["solve"]), solves=1)
+    from .mintime import BOUND_NOTE
+    if T_star < lo + BOUND_NOTE * (hi - lo):
+        res.message += plan._lower_bound_valid(lo)
+    return res
+
+
+def solve_route_time(mission: Mission, *, T_bounds=None, batch: int = plan.DEFAULT_BATCH,
+                     strategy: str = "free") -> plan.MissionResult:
+    """Minimum time of the whole route in ``T_bounds`` (default the mission's).
+
+    ``strategy="free"`` (the default): one solve with the route's time scale free
+    (:func:`solve_route_free_time`); if its plan is not valid, the bisection search below runs
+    and its plan is reported (``solves`` counts both, the message says so).  ``"bisect"``,
+    ``"batch"``, ``"auto"``: the smallest valid T by a search.  The search of :func:`plan.solve_time` (the same coarse grid of ``batch`` values and
     resolution ``(hi − lo) / ((batch − 1) batch)``), each T solved from the route's own
     guess: ``"bisect"`` one solve at a time, ``"batch"`` ``vmap``-ed batches of problems
     (the passage times are data of each T's problem).  The search's running cost is
@@ -715,8 +832,16 @@ def solve_route_time(mission: Mission, *, T_bounds=None, batch: int = plan.DEFAU
     if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 2:
         raise ValueError(f"batch: expected an integer >= 2, got {batch!r}")
     how = plan.search_strategy(strategy)
-    if how == "free":  # a route has no one-solve minimum time (yet): its search over T
-        how = plan.search_strategy("auto")
+    if how == "free":
+        res = solve_route_free_time(mission, T_bounds=T_bounds)
+        if res.valid:
+            return res
+        searched = solve_route_time(mission, T_bounds=T_bounds, batch=batch, strategy="auto")
+        searched.solves += 1
+        searched.compile_seconds += res.compile_seconds
+        searched.solve_seconds += res.solve_seconds
+        searched.message += f" (the free-time solve gave T = {res.T:.4g} s, {res.message}; bisection search used)"
+        return searched
     lo, hi = mission.T_bounds if T_bounds is None else T_bounds
     lo, hi = float(lo), float(hi)
     check_memory(mission, batch=batch if how == "batch" else 1)
@@ -783,7 +908,7 @@ def solve_route_time(mission: Mission, *, T_bounds=None, batch: int = plan.DEFAU
     return done(good, best)
 
 
-def solve_route(mission: Mission, *, strategy: str = "auto", batch: int = plan.DEFAULT_BATCH) -> plan.MissionResult:
+def solve_route(mission: Mission, *, strategy: str = "free", batch: int = plan.DEFAULT_BATCH) -> plan.MissionResult:
     """The route of ``mission`` as its objective says: minimum time in ``T_bounds`` or minimum
     energy at ``T`` (both the whole route's)."""
     if not mission.waypoints:
