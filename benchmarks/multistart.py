@@ -2,12 +2,14 @@
 
 Example 2 (minimum energy at T = 35 s, one obstacle in the shear current) at the
 scenario's N: ``plan.solve_energy`` (one solve from the default guess, with the
-verification) against ``multistart.solve_energy`` with ``starts`` guesses (one
-compiled call: every start on the coarse grid, the best of distinct classes polished
-and verified on the full grid).  Both are compiled first, then called alternately,
-so that the machine's load falls on both alike.  The compile count is that of the
-multi-start program: the warm calls and a second geometry of the same mission shape
-(the obstacle moved, another T) must add none.
+verification) against ``multistart.solve_energy`` with ``starts`` guesses (on a CPU
+a sweep of the single plan's compiled programs: every start on the coarse grid, the
+cheapest class polished and verified on the full grid).  Both are compiled first, then
+called alternately, so that the machine's load falls on both alike.  The compile count
+is that of the mission programs traced by the multi-start (the coarse solve and the
+full-grid solve from it, which the single plan's first call had not needed): the warm
+calls and a second geometry of the same mission shape (the obstacle moved, another T)
+must add none.
 """
 from __future__ import annotations
 
@@ -26,11 +28,14 @@ def bench_multistart(*, N: int = 500, starts: int = 8, repeats: int = 3, log=pri
     one = plan.solve_energy(m)
     one_first = time.perf_counter() - t0
     log(f"multi-start: {starts} starts (compile + warm)")
-    traces0 = ms.TRACE_COUNT["multistart"]
+    def traces():
+        return ms.TRACE_COUNT["multistart"] + plan.TRACE_COUNT["single"]
+
+    traces0 = traces()
     t0 = time.perf_counter()
     multi = ms.solve_energy(m, starts=starts)
     multi_first = time.perf_counter() - t0
-    traces_first = ms.TRACE_COUNT["multistart"] - traces0
+    traces_first = traces() - traces0
     ts1, ts8, cpu1, cpu8 = [], [], [], []
     for _ in range(max(3, repeats)):
         for fn, wall, cpu in ((lambda: plan.solve_energy(m), ts1, cpu1),
@@ -40,13 +45,14 @@ def bench_multistart(*, N: int = 500, starts: int = 8, repeats: int = 3, log=pri
             wall.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
     other = ms.solve_energy(m.replace(T=38.0, obstacles=(Obstacle((18.0, 2.0), 1.0, 0.5),)), starts=starts)
-    traces_after = ms.TRACE_COUNT["multistart"] - traces0 - traces_first
+    traces_after = traces() - traces0 - traces_first
     w1, w8 = statistics.median(ts1), statistics.median(ts8)
     c1, c8 = statistics.median(cpu1), statistics.median(cpu8)
-    setup = ms._Setup(m, starts, None, None, "energy", False, None, ms.POLISH)
+    from pronto_jax.missions import build
+    coarse = build.coarse_factor(m, T=m.T)
     return dict(
-        case="example2-energy", N=N, T=float(m.T), starts=starts, coarse=setup.coarse, coarse_N=N // setup.coarse,
-        polish=setup.polish, distinct_starts=len(multi.candidates),
+        case="example2-energy", N=N, T=float(m.T), starts=starts, coarse=coarse, coarse_N=N // coarse,
+        polish=sum(c.grid == "full" for c in multi.candidates), distinct_starts=len(multi.candidates),
         one_first_call_s=one_first, one_compile_s=one.compile_seconds, multi_first_call_s=multi_first,
         multi_compile_s=multi.compile_seconds,
         one_warm_s=w1, multi_warm_s=w8, one_warm_cpu_s=c1, multi_warm_cpu_s=c8,
@@ -64,8 +70,8 @@ def target(r):
     if not r:
         return None
     return dict(name="multistart8", target=f"a multi-start of {r['starts']} costs at most 4x one solve (warm), "
-                                            f"one compiled program per mission shape",
-                measured=r["ratio"], met=bool(r["ratio"] <= 4.0 and r["traces_first"] <= 1 and r["traces_after"] == 0),
+                                            f"no program a single plan of the shape does not compile",
+                measured=r["ratio"], met=bool(r["ratio"] <= 4.0 and r["traces_first"] <= 2 and r["traces_after"] == 0),
                 detail=f"Example 2, N={r['N']}: {r['multi_warm_s']:.3g} s vs one solve {r['one_warm_s']:.3g} s "
                        f"(CPU-time ratio {r['cpu_ratio']:.3g}); coarse grid N/{r['coarse']}, {r['polish']} polished; "
                        f"traces: {r['traces_first']} then {r['traces_after']}; "

@@ -481,8 +481,10 @@ def _save(path, exe, key=None):
             with open(tmp, "wb") as fh:
                 fh.write(MAGIC + hashlib.sha256(body).digest() + body)
         STATS["saved"] += 1
-    except Exception:  # a full disk, an unwritable folder, an executable that cannot be serialised
-        pass
+    except Exception as e:  # a full disk, an unwritable folder, an executable that cannot be serialised
+        STATS["unsaved"] = STATS.get("unsaved", 0) + 1
+        print(f"pronto_jax: the compiled program {os.path.basename(path)[:12]} was not saved to the cache "
+              f"({type(e).__name__}: {str(e)[:80]}); a later process compiles it again", file=sys.stderr)
 
 
 _RUNTIME = {"lapack": False}

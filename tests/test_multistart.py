@@ -236,14 +236,15 @@ def test_example3_both_ways_of_giving_way():
     d = res.x[1, k, :2] - res.x[0, k, :2]
     # vehicle 1 heads +x, its starboard is +y: vehicle 2 on its port side (-y) = both gave way to starboard
     assert ms.chosen_route(res).endswith("to starboard" if d[1] < 0 else "to port")
-    # minimum time: a multi-start at every T of the bisection, no slower than the default start alone
-    tm = examples.example3("time").replace(N=100)
+    # minimum time: every start with T free (no search), the fastest class polished; no slower
+    # than the default start's search over T (whose resolution leaves T above the optimum)
+    tm = examples.example3("time").replace(N=200)
     fast = ms.solve_time(tm, starts=2)
     single = plan.solve_time(tm, strategy="bisect")
     assert fast.valid and single.valid
-    assert fast.T <= single.T + 1e-9
-    assert {c.route for c in fast.candidates if c.grid == "full"} == \
-        {"vehicles 1-2 give way to starboard", "vehicles 1-2 give way to port"}
+    assert fast.T <= single.T + 1e-9 and fast.searched_T is None and fast.solves == 2
+    assert {c.route for c in fast.candidates} == {"vehicles 1-2 give way to starboard", "vehicles 1-2 give way to port"}
+    assert [c.grid for c in fast.candidates if c.chosen] == ["full"]
 
 
 # -- pronto-bench's figure -------------------------------------------------------------------------
@@ -261,6 +262,7 @@ def test_bench_target_and_table():
     assert mb.target(r)["met"] is True
     assert mb.target(dict(r, ratio=4.1))["met"] is False
     assert mb.target(dict(r, traces_after=1))["met"] is False  # a recompile for the same shape
+    assert mb.target(dict(r, traces_first=3))["met"] is False  # a program of its own beside the single plan's
     md = "\n".join(mb.markdown_lines(r))
     assert "3.90x" in md and "| 2 | wider | obstacle 1 above | obstacle 1 above | full | 0.6510 | yes" in md
     assert "kept" in md and mb.markdown_lines(None) == []
@@ -268,10 +270,11 @@ def test_bench_target_and_table():
 
 @pytest.mark.slow
 def test_every_start_on_the_full_grid_in_chunks():
-    """coarse=1 (no coarse grid): every start solved and verified on the full grid; 12 starts run as
-    vmap-ped chunks of 8 on a CPU (jax.lax.map); the same class and IPOPT's energy."""
+    """The batched program (mode="vmap"), coarse=1 (no coarse grid): every start solved and verified on
+    the full grid; 12 starts run as vmap-ped chunks of 8 on a CPU (jax.lax.map); the same class and
+    IPOPT's energy."""
     m = examples.example2(N=100)
-    res = ms.solve_energy(m, starts=12, coarse=1)
+    res = ms.solve_energy(m, starts=12, coarse=1, mode="vmap")
     assert res.valid, res.message
     assert all(c.grid == "full" and c.valid is not None for c in res.candidates)
     assert len(res.candidates) == len([s for s in ms.starts_of(m, 12)[1] if s.kind != "padding"])

@@ -15,17 +15,20 @@ decision away from it, then two, …, then wider swings of the same classes; cap
 at ``starts`` and padded to it (repeats of the default guess), so that a mission
 shape and ``starts`` make one compiled program whatever its geometry.
 
-:func:`run` solves them all in ONE compiled call: on a coarse grid of about
-:data:`COARSE_STEPS` steps (the whole barrier continuation), ``vmap``-ped (in chunks
-of ``pronto_jax.batch.CPU_CHUNK`` on a CPU); the best :data:`POLISH` candidates of
-distinct solved classes are interpolated onto the full grid, polished there at the
-last barrier stage and verified like any plan (:func:`plan._solve_and_check`).
-Without a coarse grid that pays (``N`` too small to divide), every candidate is
-solved and verified on the full grid instead.  The best *valid* polished plan is the
-result; every candidate is reported (:class:`Candidate`).  A minimum-time mission
-bisects T as :func:`plan.solve_time` does, with a multi-start at every T: a T is
-valid when any candidate's plan is, so the minimum time is that of the fastest
-class found.
+:func:`solve_energy` and :func:`solve_time` run them, on a CPU, as a sweep through the compiled
+programs of a single plan (:class:`_Sweep`; :func:`starts_mode`): each start solved on the
+plan's coarse grid (:func:`pronto_jax.missions.build.coarse_factor`), the wider swings only
+for classes no start has reached; the cheapest class interpolated onto the full grid, polished
+there from the last barrier stage and verified like any plan; a minimum-energy class within
+:data:`POLISH_MARGIN` of it polished too.  A class whose polish fails is retried from its next
+start, then from its coarse plan with the barrier restarted, before a costlier class is taken
+(the message says so).  Minimum time solves every start with its own T free
+(:func:`.mintime.time_problem`): no search over T unless no start gives a valid plan.  On an
+accelerator :func:`_multistart` solves all starts in ONE compiled, ``vmap``-ped call (in chunks
+of ``pronto_jax.batch.CPU_CHUNK`` on a CPU): on a coarse grid of about :data:`COARSE_STEPS`
+steps, the best :data:`POLISH` candidates of distinct solved classes polished and verified on
+the full grid.  The best *valid* polished plan is the result; every start solved is reported
+(:class:`Candidate`).
 """
 from __future__ import annotations
 

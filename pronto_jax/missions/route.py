@@ -649,23 +649,32 @@ def route_metrics(st: RouteStructure, problem: Problem, sol, resim):
 
 def _check(st, problem, guess_xu, options):
     sol = solve(problem, guess_xu, options=options)
-    if problem.free is not None:  # verify the plan at the leg rates found
+    return (sol, *_verify(st, problem, sol))
+
+
+def _verify(st, problem, sol):
+    """The re-simulation and the route's metrics of a solved route plan."""
+    if problem.free is not None:  # verify the plan at the leg rates (and time scale) found
         problem = free.with_theta(problem, jnp.stack([sol.theta[nm] for nm in free.names(problem)]))
     vp = problem.params["vehicles"]
     lo, hi = jnp.repeat(vp.n_min, NU), jnp.repeat(vp.n_max, NU)
     resim = resimulate(problem, sol, samples_per_step=plan.RESIM_SAMPLES, input_bounds=(lo, hi),
                        reference="hermite")
-    return sol, resim, route_metrics(st, problem, sol, resim)
+    return resim, route_metrics(st, problem, sol, resim)
 
 
-#: Times each route program has been traced, for tests (a T search traces its program once).
-TRACE_COUNT = {"single": 0, "batch": 0}
+#: Times the batched route program has been traced, for tests (a T search traces it once; a single
+#: route plan's solve is plan's, counted in ``plan.TRACE_COUNT``).
+TRACE_COUNT = {"batch": 0}
 
 
-@functools.partial(jax.jit, static_argnames=("structure", "options"))
-def _single(problem, guess_xu, *, structure, options):
-    TRACE_COUNT["single"] += 1
-    return _check(structure, problem, guess_xu, options)
+@functools.partial(jax.jit, static_argnames=("structure",))
+def _verify_program(problem, sol, *, structure):
+    """The verification of a solved route: the second program of a route plan, compiled beside the
+    solve (:func:`pronto_jax.missions.plan.start_single`).  Unlike a plain plan's it keeps XLA's
+    optimisation (``plan.CHECK_CPU_OPTIONS`` made Example 4's 3-vehicle re-simulation run 1.3 s
+    longer for no shorter wait)."""
+    return _verify(structure, problem, sol)
 
 
 @functools.partial(jax.jit, static_argnames=("structure", "options"))
@@ -731,12 +740,11 @@ def _run_one(mission, T, objective, *, search, clock, smooth=False, start=None, 
         opts = route_time_options(mission)
     else:
         opts = build.options(mission, search=search)
-    exe, compile_s = plan._compiled(_single, (prob, g), dict(structure=st, options=opts))
-    t0 = time.perf_counter()
-    out = exe(prob, g)
-    jax.block_until_ready(out)
+    # the solve and the verification, compiled at once in two threads (plan.start_single)
+    out, (compile_s, run_s) = plan._run_single([(plan._solve_program, (prob, g), dict(options=opts)),
+                                                (_verify_program, (prob, None), dict(structure=st))])
     clock["compile"] = clock.get("compile", 0.0) + compile_s
-    clock["solve"] = clock.get("solve", 0.0) + time.perf_counter() - t0
+    clock["solve"] = clock.get("solve", 0.0) + run_s
     return out
 
 
