@@ -105,20 +105,27 @@ def test_example4_formation_square():
 
 @pytest.mark.slow  # a batched program of its own: its compile and eight solves at N = 500
 @pytest.mark.xdist_group("example1")  # the bisection reuses the compiled search of ex1_time
-def test_minimum_time_strategies_agree():
+def test_minimum_time_strategies_agree(tmp_path, monkeypatch):
     """Bisection (one solve at a time) and the batched search reach the same bracket."""
+    import jax
+    from pronto_jax import exec_cache
     mis = examples.example1("time")
     batch = 4
     lo, hi = mis.T_bounds
+    # nothing compiled yet: an empty executable cache, and JAX's own caches of traces cleared
+    monkeypatch.setattr(exec_cache, "cache_dir", lambda: str(tmp_path))
+    exec_cache.clear_memory()
+    jax.clear_caches()
     before = dict(plan.TRACE_COUNT)
     res_b = solve_time(mis, batch=batch, strategy="batch")
     res_s = solve_time(mis, batch=batch, strategy="bisect")
     assert res_b.valid and res_s.valid
-    # one compiled program per strategy, traced at most once, whatever the number of T solved:
+    # one compiled program per strategy, traced exactly once, whatever the number of T solved:
     # two batches (coarse and refinement) in one, every bisection step in the other
     assert len(res_b.searched_T) == 2 * batch and len(res_s.searched_T) >= 3
-    assert plan.TRACE_COUNT["batch"] - before["batch"] <= 1
-    assert plan.TRACE_COUNT["single"] - before["single"] <= 1
+    assert plan.TRACE_COUNT["batch"] - before["batch"] == 1
+    assert plan.TRACE_COUNT["single"] - before["single"] == 1
+    exec_cache.clear_memory()
     resolution = (hi - lo) / ((batch - 1) * batch)
     # each answer is valid and the other strategy found a T within one resolution below it invalid
     assert abs(res_b.T - res_s.T) <= resolution + 1e-9
@@ -173,3 +180,22 @@ def test_example1_energy_with_and_without_the_coarse_start_is_the_same_plan(ex1_
     assert int(direct.solution.iterations) > int(fine.solution.iterations)
     # the default plan is one of the two, to the last digit (which one: this run's cache)
     assert any(np.array_equal(ex1_energy.x, r.x) for r in (fine, direct))
+
+
+def test_bisect_search_brackets_the_smallest_valid_T():
+    """plan.bisect_search on a validity known in closed form (T >= 17.3 valid, and a very long T
+    failing): the answer is valid, within the resolution above 17.3; the outcomes at the bounds."""
+    calls = []
+
+    def at(T):
+        calls.append(T)
+        return f"plan at {T}", 17.3 <= T <= 40.0
+
+    lo, hi, batch = 10.0, 50.0, 5
+    T, found, outcome = plan.bisect_search(at, lo, hi, batch)
+    resolution = (hi - lo) / ((batch - 1) * batch)
+    assert outcome == "found" and found == f"plan at {T}"
+    assert 17.3 <= T < 17.3 + resolution * (1 + 1e-9)
+    assert calls[:2] == [10.0, 20.0] and len(calls) == 2 + 3  # the coarse grid to 20, then 3 halvings of 10 s
+    assert plan.bisect_search(lambda T: (T, True), lo, hi, batch) == (lo, lo, "at lower bound")
+    assert plan.bisect_search(lambda T: (T, False), lo, hi, batch) == (hi, hi, "none")

@@ -883,7 +883,6 @@ def search_time(mission: Mission, *, starts=None, T_bounds=None, batch: int = 12
     lo, hi = (float(v) for v in (mission.T_bounds if T_bounds is None else T_bounds))
     setup = _Setup(mission, resolve_starts(mission, starts), x0, goals, "time", True, coarse, polish,
                    T_longest=hi)
-    resolution = (hi - lo) / ((batch - 1) * batch)
     searched_T, searched_valid = [], []
 
     def at(T):
@@ -892,7 +891,7 @@ def search_time(mission: Mission, *, starts=None, T_bounds=None, batch: int = 12
         searched_T.append(T), searched_valid.append(p is not None)
         return (out, recs, p), p is not None
 
-    def done(T, found, note=""):
+    def done(T, found):
         out, recs, p = found
         if p is None:  # nothing valid: show the cheapest polished plan
             p = setup.cheapest(out)
@@ -900,31 +899,9 @@ def search_time(mission: Mission, *, starts=None, T_bounds=None, batch: int = 12
                            searched_valid=np.asarray(searched_valid))
         if res.valid:
             res.message = f"valid plan (the best of {len(recs)} starts at this T: {chosen_route(res)})"
-        res.message += note
         return res
 
-    Ts1 = np.linspace(lo, hi, batch)
-    best = None
-    for i, T in enumerate(Ts1):
-        found, ok = at(float(T))
-        if ok:
-            best = found
-            break
-    if best is None:
-        res = done(float(Ts1[-1]), found)
-        res.message = plan._no_valid_plan(lo, hi, res.message)
-        return res
-    if i == 0:
-        return done(lo, best, plan._lower_bound_valid(lo))
-    bad, good = float(Ts1[i - 1]), float(Ts1[i])
-    while good - bad > resolution * (1 + 1e-9):
-        mid = 0.5 * (bad + good)
-        found, ok = at(mid)
-        if ok:
-            good, best = mid, found
-        else:
-            bad = mid
-    return done(good, best)
+    return plan.searched_result(plan.bisect_search(at, lo, hi, batch), done, lo, hi)
 
 
 def solve(mission: Mission, *, starts=None) -> plan.MissionResult:

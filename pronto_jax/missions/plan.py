@@ -708,8 +708,7 @@ def solve_time(mission: Mission, *, T_bounds=None, batch: int = DEFAULT_BATCH, s
 
 
 def _bisect_time(mission: Mission, lo: float, hi: float, batch: int, x0, goals) -> MissionResult:
-    """The ``strategy="bisect"`` search of :func:`solve_time`."""
-    resolution = (hi - lo) / ((batch - 1) * batch)
+    """The ``strategy="bisect"`` search of :func:`solve_time` (:func:`bisect_search`)."""
     clock = {"compile": 0.0, "solve": 0.0}
     searched_T, searched_valid = [], []
 
@@ -722,38 +721,55 @@ def _bisect_time(mission: Mission, lo: float, hi: float, batch: int, x0, goals) 
         searched_T.append(T), searched_valid.append(valid)
         return out, valid
 
-    def done(T, out, note=""):
-        res = _result(mission, "time", T, *out, timing=(clock["compile"], clock["solve"]),
-                      searched_T=np.asarray(searched_T), searched_valid=np.asarray(searched_valid),
-                      solves=len(searched_T))
-        res.message += note
-        return res
+    def done(T, out):
+        return _result(mission, "time", T, *out, timing=(clock["compile"], clock["solve"]),
+                       searched_T=np.asarray(searched_T), searched_valid=np.asarray(searched_valid),
+                       solves=len(searched_T))
 
-    # 1. the batch strategy's coarse grid, from the bottom up, to its first valid T (validity
-    #    need not be monotone over the whole range: a very long T can fail to converge)
-    Ts1 = np.linspace(lo, hi, batch)
-    best = None
-    for i, T in enumerate(Ts1):
-        out, ok = at(float(T))
+    return searched_result(bisect_search(at, lo, hi, batch), done, lo, hi)
+
+
+def bisect_search(at, lo: float, hi: float, batch: int):
+    """The smallest ``T`` in ``[lo, hi]`` at which ``at(T) -> (found, ok)`` is ok, as
+    ``(T, found at T, outcome)``: ``batch`` values of T from ``lo`` upwards to the first ok one
+    (validity need not be monotone over the whole range: a very long T can fail to converge),
+    then bisection of the bracket ``(last not ok, first ok]`` down to the resolution
+    ``(hi − lo) / ((batch − 1) batch)``, taking validity as monotone inside it.  ``outcome``:
+    ``"found"``, ``"at lower bound"`` (``lo`` itself is ok: the minimum may be lower) or
+    ``"none"`` (no T is ok: ``hi`` and what ``at(hi)`` found).  The one search of the missions:
+    :func:`solve_time`'s bisection, the multi-start's and a route's (:mod:`.multistart`,
+    :mod:`.route`)."""
+    resolution = (hi - lo) / ((batch - 1) * batch)
+    Ts = np.linspace(lo, hi, batch)
+    for i, T in enumerate(Ts):
+        found, ok = at(float(T))
         if ok:
-            best = out
             break
-    if best is None:
-        res = done(float(Ts1[-1]), out)
-        res.message = _no_valid_plan(lo, hi, res.message)
-        return res
+    else:
+        return float(Ts[-1]), found, "none"
     if i == 0:
-        return done(lo, best, _lower_bound_valid(lo))
-    # 2. bisection of the bracket (Ts1[i-1], Ts1[i]] down to the batch refinement's resolution
-    bad, good = float(Ts1[i - 1]), float(Ts1[i])
+        return float(lo), found, "at lower bound"
+    bad, good = float(Ts[i - 1]), float(Ts[i])
     while good - bad > resolution * (1 + 1e-9):
         mid = 0.5 * (bad + good)
         out, ok = at(mid)
         if ok:
-            good, best = mid, out
+            good, found = mid, out
         else:
             bad = mid
-    return done(good, best)
+    return good, found, "found"
+
+
+def searched_result(search, done, lo: float, hi: float):
+    """``done(T, found)`` (a MissionResult) of a :func:`bisect_search` outcome, its message saying
+    when no T was valid or the lower bound already was."""
+    T, found, outcome = search
+    res = done(T, found)
+    if outcome == "none":
+        res.message = _no_valid_plan(lo, hi, res.message)
+    elif outcome == "at lower bound":
+        res.message += _lower_bound_valid(lo)
+    return res
 
 
 def tradeoff(mission: Mission, Ts) -> dict:

@@ -853,7 +853,6 @@ def solve_route_time(mission: Mission, *, T_bounds=None, batch: int = plan.DEFAU
     lo, hi = mission.T_bounds if T_bounds is None else T_bounds
     lo, hi = float(lo), float(hi)
     check_memory(mission, batch=batch if how == "batch" else 1)
-    resolution = (hi - lo) / ((batch - 1) * batch)
     clock = {"compile": 0.0, "solve": 0.0}
     searched = []  # (T, valid)
 
@@ -889,31 +888,14 @@ def solve_route_time(mission: Mission, *, T_bounds=None, batch: int = plan.DEFAU
                 j = int(np.argmax(ok2))
                 best, T_best = pick(out2, j), float(Ts2[j])
         return done(T_best, best, plan._lower_bound_valid(lo) if i == 0 else "")
-    out = None
-    for i, T in enumerate(Ts1):
-        out = _run_one(mission, float(T), "time", search=True, clock=clock)
+
+    def at(T):
+        out = _run_one(mission, T, "time", search=True, clock=clock)
         ok = bool(out[2]["valid"])
-        searched.append((float(T), ok))
-        if ok:
-            best = out
-            break
-    if best is None:
-        res = done(float(Ts1[-1]), out)
-        res.message = plan._no_valid_plan(lo, hi, res.message)
-        return res
-    if i == 0:
-        return done(lo, best, plan._lower_bound_valid(lo))
-    bad, good = float(Ts1[i - 1]), float(Ts1[i])
-    while good - bad > resolution * (1 + 1e-9):
-        mid = 0.5 * (bad + good)
-        out = _run_one(mission, mid, "time", search=True, clock=clock)
-        ok = bool(out[2]["valid"])
-        searched.append((mid, ok))
-        if ok:
-            good, best = mid, out
-        else:
-            bad = mid
-    return done(good, best)
+        searched.append((T, ok))
+        return out, ok
+
+    return plan.searched_result(plan.bisect_search(at, lo, hi, batch), done, lo, hi)
 
 
 def solve_route(mission: Mission, *, strategy: str = "free", batch: int = plan.DEFAULT_BATCH) -> plan.MissionResult:
