@@ -35,6 +35,10 @@ from .timing import BUDGET_S, ProntoCache, log
 TIME_TO_PLAN = "time-to-plan"
 
 
+#: The energy cases with an acados peer (:mod:`pronto_bench.acados_peer`: no formation cost).
+ACADOS_CASES = ("example1-energy", "example2-energy", "example3-energy")
+
+
 def _ints(text):
     """A comma-separated list of integers (``--Ns 250,500``)."""
     return tuple(int(v) for v in text.split(",") if v.strip())
@@ -55,6 +59,8 @@ def parse_args(argv):
     ap.add_argument("--no-hard", action="store_true", help="skip IPOPT (and fatrop) with hard constraints")
     ap.add_argument("--no-fatrop", action="store_true",
                     help="skip fatrop (CasADi's structure-exploiting solver) on Example 1 energy's hard problem")
+    ap.add_argument("--no-acados", action="store_true",
+                    help="skip acados (SQP, HPIPM; the wheel comma-deps-acados, extra 'peers') in the energy cases")
     ap.add_argument("--no-fatrop-jit", action="store_true",
                     help="fatrop's functions in CasADi's virtual machine instead of jit-compiled C")
     ap.add_argument("--first-order", choices=("lbfgs", "adam", "none"), default=None,
@@ -155,7 +161,8 @@ def main(argv=None) -> int:
             r = guarded(name, lambda: bench_energy_case(
                 case, N=N_case, repeats=repeats, cache=cache, hard=hard, first_order=first_order,
                 first_order_iters=args.first_order_iters, coarse=not q,
-                fatrop=not args.no_fatrop and name == "example1-energy", fatrop_jit=not args.no_fatrop_jit))
+                fatrop=not args.no_fatrop and name == "example1-energy", fatrop_jit=not args.no_fatrop_jit,
+                acados=not args.no_acados and not q and name in ACADOS_CASES))
         else:
             r = guarded(name, lambda: bench_time_case(case, repeats=repeats, N=N_case, search=not args.no_search))
         if r is not None:

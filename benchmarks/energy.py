@@ -8,13 +8,15 @@ from .timing import BUDGET_S, coarse_factor, log, run_pronto_cached
 
 
 def bench_energy_case(case, *, N, repeats, cache, hard=True, first_order="lbfgs", first_order_iters=1000,
-                      ipopt=True, coarse=True, fatrop=False, fatrop_jit=True) -> dict:
+                      ipopt=True, coarse=True, fatrop=False, fatrop_jit=True, acados=False) -> dict:
     """One minimum-energy case (a :class:`pronto_bench.cases.EnergyCase`): PRONTO (and with
     ``coarse``, PRONTO with ``Options.coarse``), IPOPT on the same barrier problem (and with
     ``hard``, on the hard-constrained one), and a first-order baseline; the cross-checks
     between PRONTO's and IPOPT's optima; with ``fatrop`` (and ``hard``), fatrop on the
     hard-constrained problem (:mod:`pronto_bench.fatrop`; ``fatrop_jit``: CasADi's jit) and its
-    optimum against IPOPT-hard's; the bench.json case entry (:data:`pronto_bench.report.CASE_FIELDS`)."""
+    optimum against IPOPT-hard's; with ``acados``, acados' SQP and IPOPT on the terminal-equality
+    problem (:mod:`pronto_bench.acados_peer`, ``out["acados"]``: skipped with a reason where the
+    wheel is missing); the bench.json case entry (:data:`pronto_bench.report.CASE_FIELDS`)."""
     import numpy as np
 
     from . import peers
@@ -71,6 +73,16 @@ def bench_energy_case(case, *, N, repeats, cache, hard=True, first_order="lbfgs"
                 runs.append(fr)
             except Exception as err:
                 failed.append(dict(solver="fatrop-hard", problem="hard", error=repr(err)))
+    if acados:
+        from . import acados_peer
+        try:
+            out["acados"] = acados_peer.bench_acados(mis, prob, g, repeats=repeats, x0=x0, goals=goals, pronto=pr,
+                                                     budget_s=BUDGET_S[0], log=log, label=case.name,
+                                                     mintime_mission=_mintime_mission(case, N))
+        except Exception as err:  # report, never abort the whole benchmark
+            out["acados"] = dict(error=repr(err))
+        if "skipped" in out["acados"]:
+            log(f"{case.name}: acados skipped: {out['acados']['skipped']}")
     if first_order and first_order != "none":
         log(f"{case.name}: optax {first_order} single shooting ({first_order_iters} iterations at most)")
         try:
@@ -126,6 +138,14 @@ def bench_energy_case(case, *, N, repeats, cache, hard=True, first_order="lbfgs"
         trials=int(np.sum(pr.extra["backtracks"])),
         per_iteration_s=json_float(out["solvers"]["pronto"]["warm_median_s"] / max(1, pr.iterations)))
     return out
+
+
+def _mintime_mission(case, N):
+    """Example 1's minimum-time mission for the acados section of Example 1 energy (None elsewhere)."""
+    if case.name != "example1-energy":
+        return None
+    from pronto_jax import examples
+    return examples.example1("time", **({} if N is None else dict(N=int(N))))
 
 
 def _count_coarse(run, prob, g, opts):

@@ -1,7 +1,8 @@
 """The speed targets that ``pronto-bench`` checks its measurements against: a 32-value T
 sweep at most 4x one solve, warm time linear in N, 10x IPOPT's warm time (on the same barrier
-problem, and with hard constraints), 3x fatrop's, compile under 5 s, process start to a
-plotted Example 1 within 8 s from an empty cache and 3 s from a warm one.
+problem, and with hard constraints), 3x fatrop's, 2.5x acados' SQP (its optimum IPOPT's to
+1e-6), compile under 5 s, process start to a plotted Example 1 within 8 s from an empty cache
+and 3 s from a warm one.
 """
 from __future__ import annotations
 
@@ -72,6 +73,21 @@ def targets(res) -> list:
             f"{ex1['solvers']['pronto']['warm_median_s']:.3g} s ({ex1['solvers']['pronto']['iterations']} it); "
             f"CPU-time ratio {cell(e.get('over_pronto_cpu'))}; plain cost {cell(e.get('rel_diff_to_ipopt_hard'))} "
             f"from IPOPT-hard's")
+    ac = (ex1 or {}).get("acados") or {}
+    name, text = "speedup_vs_acados", ("PRONTO warm >= 2.5x faster than acados' SQP on Example 1 energy, "
+                                       "acados' optimum IPOPT's to 1e-6")
+    if ac.get("over_pronto_warm") is not None:
+        r, rd = ac["over_pronto_warm"], ac.get("rel_diff_energy")
+        back = (ac.get("ipopt_from_acados") or {})
+        a = ac["solvers"]["acados-sqp"]
+        add(name, text, r, r >= 2.5 and rd is not None and rd <= 1e-6,
+            f"acados {a['warm_median_s']:.3g} s ({a['iterations']} SQP it, {a['status']}) vs PRONTO "
+            f"{ac['pronto_warm_median_s']:.3g} s; energy {ac['energy_wh']['acados-sqp']:.7f} Wh vs IPOPT "
+            f"{ac['energy_wh']['ipopt-terminal']:.7f} Wh (ΔJ/J {cell(rd, '.1e')}); "
+            f"IPOPT warm-started at acados' optimum: {back.get('iterations')} it, "
+            f"ΔJ/J {cell(back.get('rel_diff_to_acados'), '.1e')}")
+    elif ac:  # skipped (the wheel missing) or failed: the reason (no row where acados was not asked for)
+        add(name, text, None, None, ac.get("skipped") or ac.get("error") or "not measured")
     if ex1:
         c = ex1["solvers"]["pronto"]["setup_s"]
         add("compile", "compile < 5 s (Example 1 energy, cold cache)", c, c < 5.0,
