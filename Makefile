@@ -16,7 +16,11 @@ $(VENV)/.installed: pyproject.toml
 	touch $@
 
 $(VENV)/.dev-installed: $(VENV)/.installed
-	$(PY) -m pip install --quiet -e ".[dev]"
+	$(PY) -m pip install --quiet -e ".[dev,peers]"
+	@# comma-deps-acados (extra peers) vendors a slim CasADi over the full one's files (IPOPT, fatrop):
+	@# where the module's version is not the distribution's, reinstall the full CasADi's files
+	$(PY) -c "import casadi, importlib.metadata as m, sys; sys.exit(casadi.__version__ != m.version('casadi'))" \
+	    || $(PY) -m pip install --quiet --force-reinstall --no-deps "casadi==$$($(PY) -c "import importlib.metadata as m; print(m.version('casadi'))")"
 	$(PY) -m ipykernel install --sys-prefix --name python3 >/dev/null
 	touch $@
 
