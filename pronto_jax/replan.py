@@ -622,23 +622,9 @@ def _onto(x, u, N):
 
 
 def _sides(mission, decs, x, x0):
-    """The side (+1 / −1, :class:`pronto_jax.missions.multistart.Decision`'s) of every decision
-    that the plan ``x (N+1, 6V)`` takes, by the multi-start's own class bits."""
-    st = build.structure_of(mission)
-    rows = np.zeros((st.n_obstacles, 3))
-    rows[:, 2] = 1.0
-    for o, ob in enumerate(mission.obstacles):
-        rows[o] = (ob.center[0], ob.center[1], ob.clearance_radius)
-    params = dict(obstacles=rows, obstacle_active=(np.arange(st.n_obstacles) < len(mission.obstacles)).astype(float))
-    stbd = multistart._routes(mission, x0, None)[4]
-    bits = multistart._class_bits(st, _Params(params), x, stbd, xp=np)
-    return tuple(1 if bits[d.slot] else -1 for d in decs)
-
-
-@dataclasses.dataclass(frozen=True)
-class _Params:
-    """What :func:`multistart._class_bits` reads of a problem: its ``params``."""
-    params: dict
+    """The side of every decision that the plan ``x (N+1, 6V)`` takes
+    (:func:`pronto_jax.missions.multistart.plan_sides`)."""
+    return multistart.plan_sides(mission, decs, x, x0=x0)
 
 
 def _join(segments, V):

@@ -156,6 +156,27 @@ def _side_words(mission, dec: Decision, side: int, stbd) -> str:
     return f"{who}obstacle {dec.o + 1} {where}"
 
 
+def plan_sides(mission: Mission, decs, x, *, x0=None, goals=None) -> tuple:
+    """The side (+1 / −1, as :class:`Decision` counts them) of every decision in ``decs`` that the
+    plan ``x (N+1, 6V)`` takes: :func:`_class_bits` on the host, the obstacles where ``mission``
+    has them (for :func:`class_words`)."""
+    st = build.structure_of(mission)
+    rows = np.zeros((st.n_obstacles, 3))
+    rows[:, 2] = 1.0
+    for o, ob in enumerate(mission.obstacles):
+        rows[o] = (ob.center[0], ob.center[1], ob.clearance_radius)
+    params = dict(obstacles=rows, obstacle_active=(np.arange(st.n_obstacles) < len(mission.obstacles)).astype(float))
+    stbd = _routes(mission, x0, goals)[4]
+    bits = _class_bits(st, _HostParams(params), np.asarray(x), stbd, xp=np)
+    return tuple(1 if bits[d.slot] else -1 for d in decs)
+
+
+@dataclasses.dataclass(frozen=True)
+class _HostParams:
+    """What :func:`_class_bits` reads of a problem: its ``params``."""
+    params: dict
+
+
 def class_words(mission: Mission, decs, sides, *, x0=None, goals=None) -> str:
     """A route class in words: ``"obstacle 1 above / vehicles 1-2 give way to port"``."""
     stbd = _routes(mission, x0, goals)[4]
