@@ -49,19 +49,23 @@ class LQSolution(NamedTuple):
     ok: jax.Array  # every Quu positive definite
 
 
-def lq_solve(A, B, Q, S, R, gx, gu, gN, PN, c=None, z0=None, *, costate: bool = False) -> LQSolution:
-    """The LQ problem of the Newton step and of the sensitivities: one Riccati sweep.
+class LQBackward(NamedTuple):
+    """The backward Riccati sweep of :func:`lq_backward`."""
 
-    Minimise ``Σ_k ½(z,v)ᵀ[[Q,S],[Sᵀ,R]](z,v) + gxᵀz + guᵀv + ½z_NᵀP_N z_N + g_Nᵀz_N``
-    subject to ``z_{k+1} = A_k z_k + B_k v_k + c_k``, ``z_0 = z0``, for weights
-    ``Q (N,n,n)``, ``S (N,n,m)``, ``R (N,m,m)``.  ``c = None`` and ``z0 = None`` are zero
-    (the descent direction) and then cost nothing.  Backward sweep with the value
-    ``V_{k+1}(z) = ½zᵀPz + rᵀz``: ``r' = r + P c`` (module docstring), forward
-    ``v = −Kz − k``.  ``costate`` (static): also return ``p_k = ∂V_k/∂z_k = P_k z_k + r_k``
-    (the reverse-mode sensitivity needs it; the solve loop does not, and its
-    program keeps no ``P_k``, ``r_k`` then).
-    """
-    n = A.shape[-1]
+    K: jax.Array  # (N, m, n) feedback gains, v_k = −K_k z_k − k_k
+    k: jax.Array  # (N, m)
+    P0: jax.Array  # (n, n) the value's Hessian at stage 0: V_0(z) = ½zᵀP_0 z + r_0ᵀz
+    r0: jax.Array  # (n,)
+    ok: jax.Array  # every Quu positive definite
+    P: Optional[jax.Array]  # (N+1, n, n) every stage's P_k (with P_N), None unless asked for
+    r: Optional[jax.Array]  # (N+1, n)
+
+
+def lq_backward(A, B, Q, S, R, gx, gu, gN, PN, c=None, *, costate: bool = False) -> LQBackward:
+    """The backward sweep of :func:`lq_solve` (its arguments): the gains and the value at stage 0,
+    with ``costate`` (static) every stage's ``P_k``, ``r_k`` too.  The free-parameter LQ
+    (:func:`pronto_jax.free.augmented_lq`) runs it on the augmented state ``(z, δθ)`` and takes
+    its ``δθ`` from ``P_0``, ``r_0`` before the forward sweep."""
     affine = c is not None
 
     def back(carry, inp):
@@ -84,8 +88,18 @@ def lq_solve(A, B, Q, S, R, gx, gu, gN, PN, c=None, z0=None, *, costate: bool = 
         return (P_new, r_new, ok & ok_k), ((Kk, kk, P_new, r_new) if costate else (Kk, kk))
 
     xs = (A, B, Q, S, R, gx, gu) + ((c,) if affine else ())
-    (_, _, ok), out = jax.lax.scan(back, (PN, gN, jnp.array(True)), xs, reverse=True)
-    K, k = out[0], out[1]
+    (P0, r0, ok), out = jax.lax.scan(back, (PN, gN, jnp.array(True)), xs, reverse=True)
+    P = r = None
+    if costate:
+        P = jnp.concatenate([out[2], PN[None]])
+        r = jnp.concatenate([out[3], gN[None]])
+    return LQBackward(out[0], out[1], P0, r0, ok, P, r)
+
+
+def lq_forward(A, B, K, k, z0=None, c=None):
+    """The forward sweep: ``v_k = −K_k z_k − k_k``, ``z_{k+1} = A_k z_k + B_k v_k (+ c_k)`` from
+    ``z0`` (default 0); returns ``(z (N+1, n), v (N, m))``."""
+    affine = c is not None
 
     def fwd(z, inp):
         A_k, B_k, K_k, k_k = inp[:4]
@@ -93,15 +107,27 @@ def lq_solve(A, B, Q, S, R, gx, gu, gN, PN, c=None, z0=None, *, costate: bool = 
         z_next = mv(A_k, z) + mv(B_k, v)
         return (z_next + inp[4] if affine else z_next), (z, v)
 
-    z_init = jnp.zeros(n, A.dtype) if z0 is None else z0
+    z_init = jnp.zeros(A.shape[-1], A.dtype) if z0 is None else z0
     zN, (z, v) = jax.lax.scan(fwd, z_init, (A, B, K, k) + ((c,) if affine else ()))
-    z = jnp.concatenate([z, zN[None]])
-    p = None
-    if costate:
-        Ps = jnp.concatenate([out[2], PN[None]])
-        rs = jnp.concatenate([out[3], gN[None]])
-        p = jax.vmap(mv)(Ps, z) + rs
-    return LQSolution(z, v, p, ok)
+    return jnp.concatenate([z, zN[None]]), v
+
+
+def lq_solve(A, B, Q, S, R, gx, gu, gN, PN, c=None, z0=None, *, costate: bool = False) -> LQSolution:
+    """The LQ problem of the Newton step and of the sensitivities: one Riccati sweep.
+
+    Minimise ``Σ_k ½(z,v)ᵀ[[Q,S],[Sᵀ,R]](z,v) + gxᵀz + guᵀv + ½z_NᵀP_N z_N + g_Nᵀz_N``
+    subject to ``z_{k+1} = A_k z_k + B_k v_k + c_k``, ``z_0 = z0``, for weights
+    ``Q (N,n,n)``, ``S (N,n,m)``, ``R (N,m,m)``.  ``c = None`` and ``z0 = None`` are zero
+    (the descent direction) and then cost nothing.  Backward sweep with the value
+    ``V_{k+1}(z) = ½zᵀPz + rᵀz``: ``r' = r + P c`` (module docstring), forward
+    ``v = −Kz − k`` (:func:`lq_backward`, :func:`lq_forward`).  ``costate`` (static): also
+    return ``p_k = ∂V_k/∂z_k = P_k z_k + r_k`` (the reverse-mode sensitivity needs it; the
+    solve loop does not, and its program keeps no ``P_k``, ``r_k`` then).
+    """
+    b = lq_backward(A, B, Q, S, R, gx, gu, gN, PN, c, costate=costate)
+    z, v = lq_forward(A, B, b.K, b.k, z0, c)
+    p = jax.vmap(mv)(b.P, z) + b.r if costate else None
+    return LQSolution(z, v, p, b.ok)
 
 
 def lq_direction(A, B, Q, S, R, hlx, hlu, mx, PN) -> Direction:

@@ -40,8 +40,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .descent import SHIFT_MAX, SHIFT_MIN, DirectionKind, first_usable, tier
-from .linalg import cho_solve, cholesky, mm, mv, sym, tmm, tmv
+from .descent import SHIFT_MAX, SHIFT_MIN, DirectionKind, first_usable, lq_backward, lq_forward, tier
+from .linalg import cho_solve, cholesky, mv, sym, tmv
 
 #: Relative distance from a bound where the initial θ is moved to (if given on or past it).
 INTERIOR = 1e-3
@@ -240,7 +240,6 @@ def augmented_lq(A, B, C, W, Wzt, Wtt, WN, hlx, hlu, hlt, mx, mt, z0=None, dthet
                           jnp.broadcast_to(jnp.concatenate([jnp.zeros((p, n), dt), jnp.eye(p, dtype=dt)], axis=1),
                                            (N, p, n + p))], axis=1)
     Bt = jnp.concatenate([B, jnp.zeros((N, p, m), dt)], axis=1)
-    ct = jnp.zeros((N, n + p), dt) if c is None else jnp.concatenate([c, jnp.zeros((N, p), dt)], axis=1)
     Wxx, Wxu, Wuu = W[:, :n, :n], W[:, :n, n:], W[:, n:, n:]
     Wxt, Wut = Wzt[:, :n], Wzt[:, n:]
     Qt = jnp.concatenate([jnp.concatenate([Wxx, Wxt], axis=2),
@@ -248,46 +247,22 @@ def augmented_lq(A, B, C, W, Wzt, Wtt, WN, hlx, hlu, hlt, mx, mt, z0=None, dthet
     St = jnp.concatenate([Wxu, jnp.swapaxes(Wut, 1, 2)], axis=1)
     gx = jnp.concatenate([hlx, hlt], axis=1)
 
-    def back(carry, inp):
-        P, r, ok = carry
-        A_k, B_k, Q_k, S_k, R_k, lx_k, lu_k, c_k = inp
-        r = r + mv(P, c_k)
-        PA, PB = mm(P, A_k), mm(P, B_k)
-        Quu = R_k + tmm(B_k, PB)
-        Qux = S_k.T + tmm(B_k, PA)
-        Qxx = Q_k + tmm(A_k, PA)
-        qu = lu_k + tmv(B_k, r)
-        qx = lx_k + tmv(A_k, r)
-        L = cholesky(sym(Quu))
-        ok_k = jnp.all(jnp.isfinite(L))
-        Kk, kk = cho_solve(L, Qux), cho_solve(L, qu)
-        P_new, r_new = sym(Qxx - tmm(Qux, Kk)), qx - tmv(Qux, kk)
-        return (P_new, r_new, ok & ok_k), (Kk, kk, P_new, r_new)
-
     PN = sym(WN)
     rN = jnp.concatenate([mx, mt])
-    (P0, r0, ok), (K, k, Ps, rs) = jax.lax.scan(back, (PN, rN, jnp.array(True)),
-                                                (At, Bt, Qt, St, Wuu, gx, hlu, ct), reverse=True)
+    ct = None if c is None else jnp.concatenate([c, jnp.zeros((N, p), dt)], axis=1)
+    sweep = lq_backward(At, Bt, Qt, St, Wuu, gx, hlu, rN, PN, ct, costate=costate)
+    P0, r0, ok = sweep.P0, sweep.r0, sweep.ok
     z0 = jnp.zeros((n,), dt) if z0 is None else z0
     if dtheta is None:
         Ltt = cholesky(sym(P0[n:, n:]))
         ok = ok & jnp.all(jnp.isfinite(Ltt))
         dtheta = -cho_solve(Ltt, r0[n:] + mv(P0[n:, :n], z0))
-
-    def fwd(zt, inp):
-        A_k, B_k, K_k, k_k, c_k = inp
-        v = -mv(K_k, zt) - k_k
-        return mv(A_k, zt) + mv(B_k, v) + c_k, (zt, v)
-
-    zN, (zs, v) = jax.lax.scan(fwd, jnp.concatenate([z0, dtheta]), (At, Bt, K, k, ct))
-    z = jnp.concatenate([zs[:, :n], zN[None, :n]])
-    slope = jnp.sum(hlx * z[:-1]) + jnp.sum(hlu * v) + (jnp.sum(hlt, axis=0) + mt) @ dtheta + mx @ zN[:n]
+    zall, v = lq_forward(At, Bt, sweep.K, sweep.k, jnp.concatenate([z0, dtheta]), ct)
+    z = zall[:, :n]
+    slope = jnp.sum(hlx * z[:-1]) + jnp.sum(hlu * v) + (jnp.sum(hlt, axis=0) + mt) @ dtheta + mx @ z[-1]
     out = (FreeDirection(z, v, dtheta, slope, ok), (P0, r0))
     if costate:
-        Pall = jnp.concatenate([Ps, PN[None]])
-        rall = jnp.concatenate([rs, rN[None]])
-        zall = jnp.concatenate([zs, zN[None]])
-        pk = jnp.einsum("kij,kj->ki", Pall, zall) + rall
+        pk = jnp.einsum("kij,kj->ki", sweep.P, zall) + sweep.r
         out = out + (pk[:, :n],)
     return out
 
