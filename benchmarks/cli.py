@@ -205,6 +205,10 @@ def main(argv=None) -> int:
     res["meta"]["total_seconds"] = time.perf_counter() - t_start
     res["meta"]["uptime_end"] = machine()["uptime"]
     md = markdown(res)
+    from .acados_peer import markdown as acados_markdown  # here, not in report: acados_peer imports report
+    ac = acados_markdown(res.get("cases") or {})
+    if ac:
+        md += "\n\n" + ac
     if res.get("time_to_plan"):
         md += "\n\n" + ttp_mod.markdown(res["time_to_plan"])
     if res.get("replan"):

@@ -256,10 +256,6 @@ def markdown(res) -> str:
                        f"the default's by {e['rel_diff_to_default']:.1e} (relative)")
         if p.get("barrier_stages_experiment"):
             out.append("")
-    from .acados_peer import markdown as acados_markdown
-    ac = acados_markdown(res.get("cases") or {})
-    if ac:
-        out += [ac, ""]
     if res.get("errors"):
         out += ["## Errors", ""] + [f"- {e['part']}: `{e['error'][:300]}`" for e in res["errors"]] + [""]
     if res.get("targets"):
