@@ -842,9 +842,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--currents", nargs="+", default=["none", "shear_tanh"], metavar="KIND",
                    help="current kinds: none, uniform, shear_tanh (default none shear_tanh)")
     p.add_argument("--objectives", nargs="+", default=["energy", "time"], metavar="OBJ",
-                   help="energy (a minimum-energy plan), time (the steps of a minimum-time search); default both")
+                   help="energy (a minimum-energy plan), time (a minimum-time plan); default both")
     p.add_argument("--search", choices=("auto", "batch", "bisect"), default="auto",
-                   help="the minimum-time search the programs are for (as for solve; default auto)")
+                   help="the minimum-time programs: auto (the one-solve free final time that solve runs, "
+                        "multi-starts included; default), or the steps of a search over T (batch, bisect)")
     p.add_argument("--batch", type=_integer, metavar="K", help="final times per batch of a batched search")
     p.add_argument("--quiet", action="store_true", help="no progress bar, nothing but errors")
     p.set_defaults(func=cmd_warmup)

@@ -70,13 +70,16 @@ def programs(vehicles: Iterable[int] = (1, 2, 3), obstacles: Iterable[int] = (0,
              strategy: str = "auto", batch: Optional[int] = None) -> list:
     """The :class:`Program` s that missions of these shapes compile on this machine: for each
     number of vehicles, obstacle count (one per bucket), current kind and objective, the
-    verified solve of a minimum-energy plan or the search steps of a minimum-time one
-    (``strategy``, ``batch``: those of :func:`pronto_jax.missions.plan.solve_time`).
+    verified solve of a minimum-energy plan with its coarse-to-fine start, and for a minimum-time
+    one the free-time solve with its coarse start (``strategy`` ``"auto"`` or ``"free"``: what
+    :func:`pronto_jax.missions.solve_mission` runs, a multi-start's sweep included) or the
+    steps of a search over T (``"bisect"``, ``"batch"`` with ``batch``: those of
+    :func:`pronto_jax.missions.plan.solve_time`).
 
     Raises ``ValueError`` naming the argument for bad input, or for a grid too large for
     this machine's memory.
     """
-    from .missions import build, plan
+    from .missions import build, mintime, plan
 
     vehicles = _positive_ints("vehicles", list(vehicles), low=1)
     obstacles = _positive_ints("obstacles", list(obstacles), low=0)
@@ -87,7 +90,7 @@ def programs(vehicles: Iterable[int] = (1, 2, 3), obstacles: Iterable[int] = (0,
         bad = [c for c in got if c not in allowed]
         if bad or not got:
             raise ValueError(f"{name}: expected some of {', '.join(allowed)}, got {', '.join(map(str, got)) or 'none'}")
-    how = plan.search_strategy(strategy)
+    how = "free" if strategy in ("auto", "free") else plan.search_strategy(strategy)
     batch = plan.DEFAULT_BATCH if batch is None else batch
     if isinstance(batch, bool) or not isinstance(batch, int) or batch < 2:
         raise ValueError(f"batch: expected an integer >= 2, got {batch!r}")
@@ -102,6 +105,10 @@ def programs(vehicles: Iterable[int] = (1, 2, 3), obstacles: Iterable[int] = (0,
 
             fn, args, static = plan.batch_program(m, np.linspace(*m.T_bounds, batch))
             label += f" (batch of {batch})"
+        elif obj == "time" and how == "free":
+            build.check_memory(m)
+            out.append(Program(label, None, (), {}, mintime.free_time_programs(m, coarse=True)[1]))
+            continue
         else:
             build.check_memory(m)
             out.append(Program(label, None, (), {}, plan.single_program(m, m.T, objective=obj, search=obj == "time",

@@ -242,7 +242,7 @@ def test_example3_both_ways_of_giving_way():
     fast = ms.solve_time(tm, starts=2)
     single = plan.solve_time(tm, strategy="bisect")
     assert fast.valid and single.valid
-    assert fast.T <= single.T + 1e-9 and fast.searched_T is None and fast.solves == 2
+    assert fast.T <= single.T + 1e-9 and fast.searched_T is None and fast.solves <= 2
     assert {c.route for c in fast.candidates} == {"vehicles 1-2 give way to starboard", "vehicles 1-2 give way to port"}
     assert [c.grid for c in fast.candidates if c.chosen] == ["full"]
 

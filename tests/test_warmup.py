@@ -44,6 +44,12 @@ def test_warmup_programs_are_the_missions_programs():
     assert kt == _key(t) and kt[0] != _key(progs[0])[0]
     assert len(kt) == 2 and len(_key(progs[0])) == 3  # an energy plan at N = 500: a coarse start first
     assert kt[-1] == _key(progs[0])[-1]  # one verification program for both objectives
+    # by default the free-time solve that solve_mission runs (a multi-start's sweep too), with its
+    # coarse start: Example 1's minimum time loads it
+    from pronto_jax.missions import mintime
+    free = warmup.programs(vehicles=[1], obstacles=[0], N=500, currents=["shear_tanh"], objectives=["time"])[0]
+    assert _chain_key(mintime.free_time_programs(examples.example1("time"), coarse=True)[1]) == _key(free)
+    assert len(_key(free)) == 3 and _key(free)[0] != kt[0]
     # other shapes, other keys
     assert len({_key(p) for p in warmup.programs(vehicles=[1, 2], obstacles=[0, 4], N=100,
                                                  strategy="bisect")}) == 2 * 2 * 2 * 2

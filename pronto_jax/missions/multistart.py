@@ -365,17 +365,19 @@ def _interpolated(sol, c):
 class _Sweep:
     """The multi-start of one mission as single-start programs run start after start.
 
-    The programs are a single plan's coarse-to-fine chain (:func:`plan.single_program`: the
-    coarse solve, the full-grid solve from it, the verification), so a multi-start compiles
-    what a single plan of its shape compiles and shares it (``pronto-jax warmup`` compiles
-    both).  Every start is solved on the coarse grid by the one coarse executable; the
-    cheapest class is polished on the full grid and verified (:meth:`polish`); another class
-    only when its coarse cost is within :data:`POLISH_MARGIN` of the best, or when the best
-    class's polishes all fail.  ``objective = "time"``: every start with its own T free
+    The programs are a single plan's (:func:`plan.single_program`), so a multi-start compiles
+    what a single plan of its shape compiles and shares it: its coarse-to-fine chain (the
+    coarse solve, the full-grid solve from it, the verification) once that is compiled, in this
+    process or on disk (``pronto-jax warmup``; ``coarse=True`` always, ``False`` never), and
+    until then the full-grid solve from each guess and the verification: a first run compiles
+    two programs instead of three (Example 3's time to plan: 15 s with the chain).  Every start
+    is solved by the one first executable; the cheapest class is polished on the full grid (with
+    the chain) and verified (:meth:`polish`); another class only when its cost is within
+    :data:`POLISH_MARGIN` of the best, or when the best class's polishes all fail.  ``objective = "time"``: every start with its own T free
     (:func:`.mintime.time_problem`), no search over T.
     """
 
-    def __init__(self, mission, starts, x0, goals, objective, T=None, T_bounds=None):
+    def __init__(self, mission, starts, x0, goals, objective, T=None, T_bounds=None, coarse=None):
         from . import mintime
 
         self.mission, self.x0, self.goals, self.objective = mission, x0, goals, objective
@@ -401,11 +403,16 @@ class _Sweep:
         self.stbd = jnp.asarray(_routes(mission, x0, goals)[4])
         check = (plan._check_program, (self.problem, None), dict(structure=st))
         g0 = self.guesses[0]
+        chain = None
         if self.c > 1:
             pc, gc0 = solver.coarse_problem(self.problem, g0, self.c)
+            chain = [(plan._solve_program, (pc, gc0), dict(options=solver.coarse_options(self.options))),
+                     (plan._refine_program, (self.problem, None, g0), dict(options=self.options)), check]
+            if not (coarse or (coarse is None and plan.coarse_ready(chain))):
+                chain, self.c = None, 1  # the full grid until the coarse chain is compiled (as a single plan)
+        if chain is not None:
             self.coarse_problem = pc
-            self.programs = [(plan._solve_program, (pc, gc0), dict(options=solver.coarse_options(self.options))),
-                             (plan._refine_program, (self.problem, None, g0), dict(options=self.options)), check]
+            self.programs = chain
         else:
             self.coarse_problem = self.problem
             self.programs = [(plan._solve_program, (self.problem, g0), dict(options=self.options)), check]
@@ -500,10 +507,11 @@ def _plan_T(sw, sol) -> float:
     return float(sol.theta["T"]) if sw.objective == "time" else float(sw.problem.T)
 
 
-def _sweep_plan(mission: Mission, starts: int, *, x0=None, goals=None, objective="energy", T=None, T_bounds=None):
+def _sweep_plan(mission: Mission, starts: int, *, x0=None, goals=None, objective="energy", T=None, T_bounds=None,
+                coarse=None):
     """The multi-start as a :class:`_Sweep`: ``(MissionResult or None when no plan is valid, the
     cheapest invalid plan's result, notes)``."""
-    sw = _Sweep(mission, starts, x0, goals, objective, T=T, T_bounds=T_bounds)
+    sw = _Sweep(mission, starts, x0, goals, objective, T=T, T_bounds=T_bounds, coarse=coarse)
     solved, sols, bits, energy, score = sw.sweep()
     margin = POLISH_MARGIN if objective != "time" else 0.0
     classes = {}  # class bits -> its starts (indices into solved), cheapest first; classes by their cheapest
@@ -525,7 +533,7 @@ def _sweep_plan(mission: Mission, starts: int, *, x0=None, goals=None, objective
             if _valid(out):
                 got = k
                 break
-        if got is None:  # the barrier restarted, from the cheapest start's coarse plan
+        if got is None and sw.c > 1:  # the barrier restarted, from the cheapest start's coarse plan
             k = ks[0]
             out = sw.polish(sols[k], sw.guesses[k], restart=True)
             if _valid(out) or k not in polished:
@@ -761,6 +769,14 @@ def chosen_route(result) -> str:
 STARTS_MODES = ("auto", "loop", "vmap")
 
 
+def _sweep_coarse(coarse):
+    """The sweep's coarse start for a ``coarse`` argument: None (once compiled), else whether a
+    coarse grid is wanted (``True`` or a factor above 1; ``1`` or ``False``: the full grid)."""
+    if coarse is None:
+        return None
+    return coarse is True or (not isinstance(coarse, bool) and int(coarse) > 1)
+
+
 def starts_mode(mode: str = "auto") -> str:
     """How the starts of a minimum-energy multi-start run: ``"loop"`` (one after another through
     the single plan's compiled programs, :class:`_Sweep`) or ``"vmap"`` (one batched program,
@@ -788,7 +804,9 @@ def solve_energy(mission: Mission, T: Optional[float] = None, *, starts=None, x0
     coarse grid by one compiled program, the cheapest class polished on the full grid and
     verified; when its polish fails, the class's next start, then its coarse plan with the
     barrier restarted, before a costlier class (the message says so).  ``"vmap"``: one batched
-    program (``coarse``, ``polish``: its coarse factor and how many it polishes).  With one
+    program (``coarse``, ``polish``: its coarse factor and how many it polishes).  In ``"loop"``
+    mode ``coarse`` None takes the coarse grid once its programs are compiled, ``True`` or a
+    factor above 1 always, ``1`` or ``False`` never.  With one
     start, or nothing to choose, this is :func:`plan.solve_energy`.  When no plan is valid the
     default guess is solved on its own as :func:`plan.solve_energy` would, and the better kept.
     """
@@ -799,7 +817,7 @@ def solve_energy(mission: Mission, T: Optional[float] = None, *, starts=None, x0
         return _batched_energy(mission, T, starts=starts, x0=x0, goals=goals, objective=objective, coarse=coarse,
                                polish=polish)
     res, invalid, notes = _sweep_plan(mission, resolve_starts(mission, starts), x0=x0, goals=goals,
-                                      objective=objective, T=T)
+                                      objective=objective, T=T, coarse=_sweep_coarse(coarse))
     if res is not None:
         return res
     single = plan.solve_energy(mission, T, x0=x0, goals=goals, objective=objective)
@@ -820,21 +838,22 @@ def solve_time(mission: Mission, *, starts=None, T_bounds=None, batch: int = 12,
                coarse=None, polish: int = POLISH) -> plan.MissionResult:
     """Minimum time with a multi-start: every start with its own final time free, no search.
 
-    Each start is solved on the coarse grid as a free-time problem (:func:`.mintime.time_problem`:
-    running cost 1, the goal poses as terminal constraints, T in ``T_bounds``) by one compiled
-    program; the class of the smallest T is polished on the full grid (T free there too) and
-    verified, another class only when the fastest class's polishes fail: a few PRONTO calls in all (``solves``; the sweep over the
-    starts counts one).  Only when no start gives a valid plan does the search of
-    :func:`search_time` run (a multi-start at every T of a bisection; the message says so).
-    ``batch``, ``coarse``, ``polish``: that search's.  With one start, or nothing to choose, this
-    is :func:`plan.solve_time` (one free-time solve).
+    Each start is solved as a free-time problem (:func:`.mintime.time_problem`: running cost 1,
+    the goal poses as terminal constraints, T in ``T_bounds``) by one compiled program (on the
+    coarse grid once the coarse chain is compiled, :class:`_Sweep`; ``coarse``: as for
+    :func:`solve_energy`); the class of the smallest T is polished on the full grid (T free there
+    too) and verified, another class only when the fastest class's polishes fail: one or two
+    PRONTO calls in all (``solves``; the sweep over the starts counts one).  Only when no start
+    gives a valid plan does the search of :func:`search_time` run (a multi-start at every T of a
+    bisection; the message says so).  ``batch``, ``polish``: that search's.  With one start, or
+    nothing to choose, this is :func:`plan.solve_time` (one free-time solve).
     """
     if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 2:
         raise ValueError(f"batch: expected an integer >= 2, got {batch!r}")
     if not applies(mission, starts, x0=x0, goals=goals):
         return plan.solve_time(mission, T_bounds=T_bounds, batch=batch, x0=x0, goals=goals)
     res, invalid, notes = _sweep_plan(mission, resolve_starts(mission, starts), x0=x0, goals=goals,
-                                      objective="time", T_bounds=T_bounds)
+                                      objective="time", T_bounds=T_bounds, coarse=_sweep_coarse(coarse))
     if res is not None:
         lo = (mission.T_bounds if T_bounds is None else T_bounds)[0]
         from .mintime import BOUND_NOTE
