@@ -360,20 +360,12 @@ def run_acados(mission, problem, guess, *, repeats=3, x0=None, goals=None, budge
 def run_ipopt_terminal(mission, problem, guess, *, repeats=1, x0=None, goals=None, budget_s=math.inf):
     """IPOPT on the acados peer's problem (:func:`ipopt_terminal_peer`), timed like
     :func:`pronto_bench.peers.run_ipopt`; a :class:`pronto_bench.peers.SolverRun` (problem ``"terminal"``)."""
-    from .peers import SolverRun
+    from .peers import SolverRun, timed_solves
 
     t0 = time.perf_counter()
     peer = ipopt_terminal_peer(mission, problem, x0=x0, goals=goals)
     setup_s = time.perf_counter() - t0
-    xg, ug = (np.asarray(a) for a in guess)
-    times, cpu, res = [], [], None
-    for _ in range(max(1, repeats)):
-        if times and sum(times) >= budget_s:
-            break
-        c0 = time.process_time()
-        res = peer.solve(x_guess=xg, u_guess=ug)
-        cpu.append(time.process_time() - c0)
-        times.append(res.solve_seconds)
+    res, times, cpu = timed_solves(peer, guess, repeats, budget_s)
     u = np.asarray(res.u)
     return SolverRun(solver="ipopt-terminal", problem="terminal", setup_seconds=setup_s, solve_seconds=times,
                      iterations=int(res.iterations), cost=float(res.cost), raw_cost=float(res.cost),

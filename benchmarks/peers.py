@@ -194,6 +194,21 @@ def ipopt_peer(mission, problem, *, mode="barrier", eps=None, delta=None, x0=Non
                      mode=mode, tol=tol, max_iter=max_iter, ipopt_options=ipopt_options)
 
 
+def timed_solves(peer, guess, repeats: int, budget_s: float = math.inf):
+    """``peer.solve`` from the guess curve ``repeats`` times (fewer once the solves have taken
+    ``budget_s``): ``(the last result, wall seconds of each, CPU seconds of each)``."""
+    xg, ug = (np.asarray(a) for a in guess)
+    times, cpu, res = [], [], None
+    for _ in range(max(1, repeats)):
+        if times and sum(times) >= budget_s:
+            break
+        c0 = time.process_time()
+        res = peer.solve(x_guess=xg, u_guess=ug)
+        cpu.append(time.process_time() - c0)
+        times.append(res.solve_seconds)
+    return res, times, cpu
+
+
 def run_ipopt(mission, problem, guess, *, mode="barrier", eps=None, delta=None, repeats: int = 3,
               x0=None, goals=None, objective=None, tol=1e-10, max_iter=3000, integrator="rk4",
               ipopt_options=None, budget_s: float = math.inf) -> tuple[SolverRun, IpoptPeer]:
@@ -204,15 +219,7 @@ def run_ipopt(mission, problem, guess, *, mode="barrier", eps=None, delta=None, 
                       objective=objective, tol=tol, max_iter=max_iter, integrator=integrator,
                       ipopt_options=ipopt_options)
     setup = time.perf_counter() - t0
-    xg, ug = (np.asarray(a) for a in guess)
-    times, cpu, res = [], [], None
-    for _ in range(max(1, repeats)):
-        if times and sum(times) >= budget_s:
-            break
-        c0 = time.process_time()
-        res = peer.solve(x_guess=xg, u_guess=ug)
-        cpu.append(time.process_time() - c0)
-        times.append(res.solve_seconds)
+    res, times, cpu = timed_solves(peer, guess, repeats, budget_s)
     run = SolverRun(
         solver=f"ipopt-{mode}", problem=mode, setup_seconds=setup, solve_seconds=times,
         iterations=int(res.iterations), cost=float(res.cost), raw_cost=float(res.cost - res.barrier_cost),
