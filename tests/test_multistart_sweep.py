@@ -79,6 +79,23 @@ TIME_MISSIONS = {
 }
 
 
+@pytest.mark.slow
+def test_wide_T_bounds_start_again_lower_instead_of_searching():
+    """The turn-around with T_bounds (10, 60) s: from T = 35 s every free-time start diverges at
+    its projection; the sweep starts again from a tenth of the way up (15 s) instead of bisecting T
+    (42 solves) and finds the faster class, and one free-time solve of the default guess starts
+    again the same way."""
+    m = turn_around().replace(T_bounds=(10.0, 60.0))
+    res = ms.solve_time(m)
+    assert res.valid, res.message
+    assert res.searched_T is None and res.solves <= 3 and "started again from T = 15 s" in res.message
+    tight = ms.solve_time(turn_around())  # T_bounds (10, 30): converges from its middle
+    assert abs(res.T - tight.T) <= 1e-3 * tight.T
+    single = mintime.solve_free_time(m)
+    assert single.valid and single.solves == 2 and "started again" in single.message
+    assert single.T >= res.T - 1e-6 * res.T  # the multi-start's class is no slower
+
+
 def test_minimum_time_multistart_is_two_calls_and_no_search():
     """Example 3 at N = 200: one sweep over the starts (T free in each) and one polish.  (At N = 100
     its free-time plans pass 2.99 m apart in the re-simulation, under the 3 m kept: not valid.)"""

@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import free, solver
+from ..solution import Status
 from . import build, plan
 from .spec import Mission
 
@@ -62,6 +63,21 @@ def initial_T(mission: Mission) -> float:
     """The free-time solve's starting T: the middle of ``mission.T_bounds``."""
     lo, hi = mission.T_bounds
     return 0.5 * (lo + hi)
+
+
+#: Where in ``T_bounds`` a free-time solve starts again when it did not converge from the middle:
+#: wide bounds put the middle far above the minimum time, and a slow guess there can drift off in
+#: a current before the first Newton step.  A 12 m turn-around past an obstacle in a 0.5 m/s shear
+#: current with T_bounds (10, 60) s: every start diverged at its projection from T = 35 s; from
+#: 15 s (0.1) and 17.5 s (0.15) the multi-start found the faster class (12.40 s, as from the middle
+#: of (10, 30) s), from 22.5 s (0.25) only the slower one (12.66 s).
+RETRY_FRACTION = 0.1
+
+
+def retry_T(mission: Mission, T_bounds=None) -> float:
+    """The second starting T of a free-time solve: :data:`RETRY_FRACTION` of the way up ``T_bounds``."""
+    lo, hi = (float(b) for b in (mission.T_bounds if T_bounds is None else T_bounds))
+    return lo + RETRY_FRACTION * (hi - lo)
 
 
 def time_problem(mission: Mission, *, time_weight=1.0, energy_weight=None, T0=None, x0=None, goals=None,
@@ -105,13 +121,13 @@ def problem_at_optimum(problem, sol):
     return free.with_theta(problem, jnp.stack([sol.theta[nm] for nm in free.names(problem)]))
 
 
-def free_time_programs(mission: Mission, *, x0=None, goals=None, guess=None, T_bounds=None, coarse=None):
+def free_time_programs(mission: Mission, *, x0=None, goals=None, guess=None, T_bounds=None, coarse=None, T0=None):
     """``(problem, programs)``: the free-time problem and the programs of its plan, as
     :func:`plan.single_program` gives them for a fixed T: the solve and the verification, and
     before them, once compiled (``coarse=None``; ``True`` always, ``False`` never), the coarse
     solve with its step checked at the longest T (the full-grid solve then starts from its
     optimum, T included).  The multi-start's sweep (:mod:`.multistart`) runs the same programs."""
-    prob = time_problem(mission, x0=x0, goals=goals, T_bounds=T_bounds)
+    prob = time_problem(mission, x0=x0, goals=goals, T_bounds=T_bounds, T0=T0)
     g = build.guess(mission, float(prob.T), x0=x0, goals=goals) if guess is None else guess
     opts = time_options(mission)
     check = (plan._check_program, (prob, None), dict(structure=build.structure_of(mission)))
@@ -127,12 +143,26 @@ def free_time_programs(mission: Mission, *, x0=None, goals=None, guess=None, T_b
 
 
 def solve_free_time(mission: Mission, *, x0=None, goals=None, guess=None, T_bounds=None, coarse=None):
-    """Minimum time in one PRONTO solve (T free), verified; ``solves = 1``.  ``coarse``: the
+    """Minimum time in one PRONTO solve (T free), verified; ``solves = 1`` (2 when the solve from
+    the middle of ``T_bounds`` did not converge and was started again from :func:`retry_T`;
+    the message says so).  ``coarse``: the
     coarse-to-fine start (:func:`free_time_programs`)."""
     prob, programs = free_time_programs(mission, x0=x0, goals=goals, guess=guess, T_bounds=T_bounds, coarse=coarse)
     (sol, resim, mt), timing = plan._run_single(programs)
+    note, solves = "", 1
+    if guess is None and not bool(sol.converged) and int(sol.status) != int(Status.INFEASIBLE):
+        # not converged from the middle of the bounds: once more from lower down (the same programs)
+        T_retry = retry_T(mission, T_bounds)
+        prob2, programs2 = free_time_programs(mission, x0=x0, goals=goals, T_bounds=T_bounds, coarse=coarse,
+                                              T0=T_retry)
+        (sol2, resim2, mt2), timing2 = plan._run_single(programs2)
+        timing, solves = (timing[0] + timing2[0], timing[1] + timing2[1]), 2
+        if bool(sol2.converged):
+            prob, sol, resim, mt = prob2, sol2, resim2, mt2
+            note = f" (started again from T = {T_retry:.4g} s: the solve from the middle of T_bounds did not converge)"
     T_star = float(sol.theta["T"])
-    res = plan._result(mission, "time", T_star, sol, resim, mt, timing=timing, solves=1)
+    res = plan._result(mission, "time", T_star, sol, resim, mt, timing=timing, solves=solves)
+    res.message += note
     lo, hi = prob.free[0][1:]
     if T_star < lo + BOUND_NOTE * (hi - lo):  # held off the bound by its barrier only
         res.message += plan._lower_bound_valid(lo)

@@ -377,7 +377,7 @@ class _Sweep:
     (:func:`.mintime.time_problem`), no search over T.
     """
 
-    def __init__(self, mission, starts, x0, goals, objective, T=None, T_bounds=None, coarse=None):
+    def __init__(self, mission, starts, x0, goals, objective, T=None, T_bounds=None, coarse=None, T0=None):
         from . import mintime
 
         self.mission, self.x0, self.goals, self.objective = mission, x0, goals, objective
@@ -386,7 +386,7 @@ class _Sweep:
         self.structure = st = build.structure_of(mission)
         if objective == "time":
             bounds = mission.T_bounds if T_bounds is None else tuple(float(b) for b in T_bounds)
-            self.problem = mintime.time_problem(mission, x0=x0, goals=goals, T_bounds=bounds)
+            self.problem = mintime.time_problem(mission, x0=x0, goals=goals, T_bounds=bounds, T0=T0)
             self.options = mintime.time_options(mission)
             T_guess, T_step = float(self.problem.T), float(bounds[1])
         else:
@@ -508,10 +508,10 @@ def _plan_T(sw, sol) -> float:
 
 
 def _sweep_plan(mission: Mission, starts: int, *, x0=None, goals=None, objective="energy", T=None, T_bounds=None,
-                coarse=None):
+                coarse=None, T0=None):
     """The multi-start as a :class:`_Sweep`: ``(MissionResult or None when no plan is valid, the
     cheapest invalid plan's result, notes)``."""
-    sw = _Sweep(mission, starts, x0, goals, objective, T=T, T_bounds=T_bounds, coarse=coarse)
+    sw = _Sweep(mission, starts, x0, goals, objective, T=T, T_bounds=T_bounds, coarse=coarse, T0=T0)
     solved, sols, bits, energy, score = sw.sweep()
     margin = POLISH_MARGIN if objective != "time" else 0.0
     classes = {}  # class bits -> its starts (indices into solved), cheapest first; classes by their cheapest
@@ -852,8 +852,15 @@ def solve_time(mission: Mission, *, starts=None, T_bounds=None, batch: int = 12,
         raise ValueError(f"batch: expected an integer >= 2, got {batch!r}")
     if not applies(mission, starts, x0=x0, goals=goals):
         return plan.solve_time(mission, T_bounds=T_bounds, batch=batch, x0=x0, goals=goals)
-    res, invalid, notes = _sweep_plan(mission, resolve_starts(mission, starts), x0=x0, goals=goals,
-                                      objective="time", T_bounds=T_bounds, coarse=_sweep_coarse(coarse))
+    sweep = functools.partial(_sweep_plan, mission, resolve_starts(mission, starts), x0=x0, goals=goals,
+                              objective="time", T_bounds=T_bounds, coarse=_sweep_coarse(coarse))
+    res, invalid, notes = sweep()
+    if res is None and invalid is None:  # no start converged from the middle of the bounds: once more, lower
+        from .mintime import retry_T
+        T_retry = retry_T(mission, T_bounds)
+        res, invalid, notes = sweep(T0=T_retry)
+        if res is not None:
+            res.message += f" (started again from T = {T_retry:.4g} s: no start converged from the middle of T_bounds)"
     if res is not None:
         lo = (mission.T_bounds if T_bounds is None else T_bounds)[0]
         from .mintime import BOUND_NOTE
