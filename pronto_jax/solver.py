@@ -362,16 +362,16 @@ def _record(c: _Solve, s: _LoopState, iterate, eps, test: _Test, ls: LineSearchR
                    eps=at(h.eps, eps), trials=at(h.trials, ls.trials))
 
 
-def _feasible(c: _Solve, s: _LoopState):
-    """Whether the iterate satisfies every constraint on the grid (path and terminal), as
-    :func:`_solution` checks it; True without constraints."""
+def _feasible(c: _Solve, x, u, theta):
+    """Whether the trajectory satisfies every constraint on the grid (path and terminal); True
+    without constraints.  A converged solve that fails it ends ``INFEASIBLE`` (:func:`_solution`)."""
     ok = jnp.array(True)
     d = c.d
     if d.raw_constraints is not None:
-        ok &= jnp.min(jax.vmap(d.raw_constraints)(s.x[:-1], s.u, d.t[:-1])) >= 0
+        ok &= jnp.min(jax.vmap(d.raw_constraints)(x[:-1], u, d.t[:-1])) >= 0
     if c.problem.terminal_constraints is not None:
-        pf = c.problem if c.disc is None else free.with_theta(c.problem, s.theta)
-        ok &= jnp.min(c.problem.terminal_constraints(s.x[-1], pf.params)) >= 0
+        pf = c.problem if c.disc is None else free.with_theta(c.problem, theta)
+        ok &= jnp.min(c.problem.terminal_constraints(x[-1], pf.params)) >= 0
     return ok
 
 
@@ -391,7 +391,9 @@ def _pass(c: _Solve, s: _LoopState) -> _LoopState:
     mu = _next_shift(s.mu, kind, mu_used, iterate)
     test = _decrement_test(c, s, dirn, iterate)
     # the last stage done outside a constraint: it goes on at a smaller δ (no step at this one)
-    tightening = test.small & test.is_last & (s.tighten < TIGHTEN_MAX) & ~_feasible(c, s)
+    done_last = test.small & test.is_last & (s.tighten < TIGHTEN_MAX)
+    tightening = jax.lax.cond(done_last, lambda: ~_feasible(c, s.x, s.u, s.theta),  # only when it is needed
+                              lambda: jnp.array(False))
     if test.polish is not None:
         test = test._replace(polish=test.polish & ~tightening)
     more = ~test.small if test.polish is None else ~test.small | test.polish  # take a step
@@ -457,13 +459,7 @@ def _solution(c: _Solve, problem: Problem, s: _LoopState) -> Solution:
     u = jnp.where(jnp.isfinite(u), u, 0.0)
     eps, delta = c.data.eps[s.stage], _delta(c, s)
     K = jnp.where(jnp.isfinite(s.K), s.K, 0.0)
-    if d.raw_constraints is not None:
-        cmin = jnp.min(jax.vmap(d.raw_constraints)(x[:-1], u, d.t[:-1]))
-        status = jnp.where((status == Status.CONVERGED) & (cmin < 0), Status.INFEASIBLE, status)
-    if problem.terminal_constraints is not None:
-        pf = problem if c.disc is None else free.with_theta(problem, s.theta)
-        gmin = jnp.min(problem.terminal_constraints(x[-1], pf.params))
-        status = jnp.where((status == Status.CONVERGED) & (gmin < 0), Status.INFEASIBLE, status)
+    status = jnp.where((status == Status.CONVERGED) & ~_feasible(c, x, u, s.theta), Status.INFEASIBLE, status)
     cost = jnp.where(never_finite, jnp.inf, s.J)
     raw = jnp.where(never_finite, jnp.inf, d.raw_cost(x, u))
     return Solution(t=d.t, x=x, u=u, K=K, cost=cost, raw_cost=raw, status=status,
@@ -625,11 +621,14 @@ def coarsen_guess(x, u, c: int):
 
 
 def _interpolate(coarse: Solution, c: int):
-    """The full grid's start from a coarse solution: states linear between, inputs held."""
-    N = coarse.u.shape[0] * c
-    s = (jnp.arange(c) / c)[None, :, None]
-    x_fine = (coarse.x[:-1, None, :] * (1.0 - s) + coarse.x[1:, None, :] * s).reshape(N, -1)
-    return jnp.concatenate([x_fine, coarse.x[-1:]], axis=0), jnp.repeat(coarse.u, c, axis=0)
+    """The full grid's start from a coarse solution: states linear between, inputs held.  Concrete
+    arrays are interpolated with NumPy (host data between programs: no eager XLA compiles)."""
+    xp = jnp if isinstance(coarse.x, jax.core.Tracer) or isinstance(coarse.u, jax.core.Tracer) else np
+    x, u = xp.asarray(coarse.x), xp.asarray(coarse.u)
+    N = u.shape[0] * c
+    s = (xp.arange(c) / c)[None, :, None]
+    x_fine = (x[:-1, None, :] * (1.0 - s) + x[1:, None, :] * s).reshape(N, -1)
+    return xp.concatenate([x_fine, x[-1:]], axis=0), xp.repeat(u, c, axis=0)
 
 
 def _from_coarse(problem: Problem, data, cfg: _Config, coarse: Solution):

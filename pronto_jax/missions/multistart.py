@@ -161,7 +161,7 @@ def plan_sides(mission: Mission, decs, x, *, x0=None, goals=None) -> tuple:
     plan ``x (N+1, 6V)`` takes: :func:`_class_bits` on the host, the obstacles where ``mission``
     has them (for :func:`class_words`)."""
     st = build.structure_of(mission)
-    rows = np.zeros((st.n_obstacles, 3))
+    rows = np.zeros((st.n_obstacles, 3))  # only the centres and the active rows matter (not the current's data)
     rows[:, 2] = 1.0
     for o, ob in enumerate(mission.obstacles):
         rows[o] = (ob.center[0], ob.center[1], ob.clearance_radius)
@@ -353,15 +353,6 @@ POLISH_MARGIN = 0.01
 POLISH_TRIES = 2
 
 
-def _interpolated(sol, c):
-    """A coarse solution's states linear between its points and its inputs held, on the full grid
-    (NumPy: host data between programs)."""
-    x, u = np.asarray(sol.x), np.asarray(sol.u)
-    s = (np.arange(c) / c)[None, :, None]
-    xf = (x[:-1, None, :] * (1.0 - s) + x[1:, None, :] * s).reshape(-1, x.shape[1])
-    return np.concatenate([xf, x[-1:]], axis=0), np.repeat(u, c, axis=0)
-
-
 class _Sweep:
     """The multi-start of one mission as single-start programs run start after start.
 
@@ -464,7 +455,7 @@ class _Sweep:
         ``restart``: the whole barrier schedule again, from the coarse plan (not its last stage)."""
         if self.c > 1:
             if restart:
-                guess = _interpolated(sol_c, self.c)
+                guess = solver._interpolate(sol_c, self.c)
                 sol_c = dataclasses.replace(sol_c, converged=jnp.zeros_like(sol_c.converged))
             sol = self._run(self.pending[1], self.problem, sol_c, guess)
             self.calls += 1
@@ -772,9 +763,11 @@ STARTS_MODES = ("auto", "loop", "vmap")
 def _sweep_coarse(coarse):
     """The sweep's coarse start for a ``coarse`` argument: None (once compiled), else whether a
     coarse grid is wanted (``True`` or a factor above 1; ``1`` or ``False``: the full grid)."""
-    if coarse is None:
-        return None
-    return coarse is True or (not isinstance(coarse, bool) and int(coarse) > 1)
+    if coarse is None or isinstance(coarse, bool):
+        return coarse
+    if not isinstance(coarse, (int, np.integer)) or coarse < 1:
+        raise ValueError(f"coarse: expected None, True, False or a factor >= 1, got {coarse!r}")
+    return coarse > 1
 
 
 def starts_mode(mode: str = "auto") -> str:
