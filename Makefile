@@ -28,7 +28,7 @@ venv: $(VENV)/.installed
 dev: $(VENV)/.dev-installed
 
 run: $(VENV)/.installed
-	$(PY) -m pronto_jax.main --out $(OUT)
+	$(PY) -m pronto_jax.app.main --out $(OUT)
 
 test: $(VENV)/.dev-installed
 	$(PY) -m pytest -q -n 2 --dist loadgroup -m "not slow"

@@ -14,7 +14,7 @@ discrete mission problems (the ``pronto-bench`` command).
 - :mod:`~pronto_bench.multistart`: the missions' multi-start of 8 beside one solve (warm,
   alternating), and its compile count;
 - :mod:`~pronto_bench.targets`: the speed targets and their verdicts;
-- :mod:`~pronto_bench.replan`: the re-planning rate of :mod:`pronto_jax.replan` (its own
+- :mod:`~pronto_bench.replan`: the re-planning rate of :mod:`pronto_jax.app.replan` (its own
   target, bench.md section and ``replan_times.png``; imported by ``main`` when it runs);
 - :mod:`~pronto_bench.report`: the fields of bench.json and the tables of bench.md;
 - :mod:`~pronto_bench.peers`, :mod:`~pronto_bench.ipopt`: the other solvers (IPOPT through

@@ -4,7 +4,7 @@ problems with the goal pose as a terminal equality.
 What an embedded-MPC user writes with ``acados_template``: the Medusa dynamics
 (:func:`pronto_bench.peers.casadi_mission_functions`' ``f``) as the explicit model, integrated
 by acados' ERK with 4 stages and 1 step per interval (the classic RK4 step with the input held
-on the interval: the step map of :mod:`pronto_jax.discretize`, on the same grid ``h = T/N``);
+on the interval: the step map of :mod:`pronto_jax.core.discretize`, on the same grid ``h = T/N``);
 the EXTERNAL stage cost ``Σ_i P_i(u)`` in W, which acados scales by the time step, so the
 objective is the mission's energy in joules (in Wh the cost's Hessian falls below the
 regularisation's floor and SQP converges only linearly); the propeller speeds boxed to

@@ -40,7 +40,7 @@ os.environ["PRONTO_JAX_CACHE"] = "off"
 import jax
 import numpy as np
 import pronto_jax as pj
-from pronto_jax import examples
+from pronto_jax.app import examples
 from pronto_jax.missions import build
 cases, repeats = json.loads(sys.argv[1]), int(sys.argv[2])
 out = {}
@@ -60,7 +60,7 @@ for label, fname, kw in cases:
         wall.append(time.perf_counter() - a); cpu.append(time.process_time() - b)
     it = int(sol.iterations)
     if kc > 1:  # the coarse solve's iterations too
-        from pronto_jax import solver
+        from pronto_jax.core import solver
         pc, gc = solver.coarse_problem(prob, guess, kc)
         it += int(pj.solve(pc, gc, options=solver.coarse_options(opts)).iterations)
     out[label] = dict(trace_s=t1 - t0, compile_s=t2 - t1, warm_s=statistics.median(wall), coarse=kc,

@@ -15,8 +15,8 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from pronto_jax import examples
-from pronto_jax.currents import Current
+from pronto_jax.app import examples
+from pronto_jax.ocean.currents import Current
 from pronto_jax.missions import build
 from pronto_jax.missions.spec import Mission, Vehicle
 from pronto_jax.missions.waypoints import leg_goals

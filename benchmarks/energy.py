@@ -144,14 +144,14 @@ def _mintime_mission(case, N):
     """Example 1's minimum-time mission for the acados section of Example 1 energy (None elsewhere)."""
     if case.name != "example1-energy":
         return None
-    from pronto_jax import examples
+    from pronto_jax.app import examples
     return examples.example1("time", **({} if N is None else dict(N=int(N))))
 
 
 def _count_coarse(run, prob, g, opts):
     """A coarse-to-fine run's iterations: the coarse solve's and the full grid's (``run.extra``)."""
     import pronto_jax as pj
-    from pronto_jax import solver
+    from pronto_jax.core import solver
 
     kc = int(opts.coarse)
     pc, gc = solver.coarse_problem(prob, g, kc)

@@ -4,7 +4,7 @@
 What a CasADi user who wants speed writes: an ``Opti`` problem declared stage by stage —
 the variables ``x_0, u_0, x_1, u_1, …, x_N`` in order, and at each stage ``k`` the gap
 constraint ``x_{k+1} == F(x_k, u_k, t_k)`` (one RK4 step of the mission dynamics, the grid
-and tableau of :mod:`pronto_jax.discretize`), the initial state at ``k = 0``, then the
+and tableau of :mod:`pronto_jax.core.discretize`), the initial state at ``k = 0``, then the
 stage's path constraints ``c(x_k, u_k, t_k) ≥ 0`` (propeller speeds, obstacles, pairs, as
 inequalities: no barrier) — solved by ``opti.solver("fatrop", {"structure_detection":
 "auto", "expand": True})`` so that fatrop finds the stage structure itself.  The objective
@@ -58,7 +58,7 @@ class FatropPeer:
         n, nu, N = self.n, self.m, self.N
         T = float(problem.T)
         self.T, self.h = T, T / N
-        self.tau = np.linspace(0.0, 1.0, N + 1)  # t_k = T τ_k, as pronto_jax.discretize.grid
+        self.tau = np.linspace(0.0, 1.0, N + 1)  # t_k = T τ_k, as pronto_jax.core.discretize.grid
         tab = get_tableau(integrator)
         xs, us, ts = ca.SX.sym("x", n), ca.SX.sym("u", nu), ca.SX.sym("t")
         self.jit = bool(jit) and jit_available()

@@ -1,7 +1,7 @@
 """CasADi + IPOPT peer solver for *the same discrete problem* PRONTO solves.
 
 The point of this module is independence: it shares with ``pronto_jax`` only the
-Butcher tableau (``pronto_jax.discretize.tableau``) and the problem functions the
+Butcher tableau (``pronto_jax.core.discretize.tableau``) and the problem functions the
 caller writes, and builds everything else (step map, barrier, objective,
 derivatives) in CasADi, so that agreement between the two solvers checks
 PRONTO's discretisation, barrier and Newton method.
@@ -9,10 +9,10 @@ PRONTO's discretisation, barrier and Newton method.
 The discrete problem (``pronto_jax``'s convention, see ``pronto_jax/discretize.py``):
 
 * grid ``t_k = k h``, ``h = T/N``, ``k = 0..N`` (computed as ``T * (k/N)`` like
-  ``pronto_jax.discretize.grid``); zero-order-hold inputs ``u_k`` on ``[t_k, t_{k+1})``;
+  ``pronto_jax.core.discretize.grid``); zero-order-hold inputs ``u_k`` on ``[t_k, t_{k+1})``;
 * step map ``x_{k+1} = F(x_k, u_k, t_k)``: one explicit Runge-Kutta step,
   ``k_i = f(x + h Σ_j a_ij k_j, u, t + c_i h)``, ``x_{k+1} = x + h Σ_i b_i k_i``
-  (zero tableau entries are skipped, as in ``pronto_jax.discretize.rk_step``);
+  (zero tableau entries are skipped, as in ``pronto_jax.core.discretize.rk_step``);
 * objective ``J = Σ_{k<N} h·L(x_k, u_k, t_k) + m(x_N)``; with ``mode="barrier"``
   ``L = l + ε Σ_j β_δ(σ_j(c_j))`` (approximate log barrier, optional hockey
   stick), with ``mode="hard"`` ``L = l`` and ``c(x_k, u_k, t_k) ≥ 0`` are NLP
@@ -85,7 +85,7 @@ __all__ = [
     "get_tableau",
 ]
 
-K_POLY = 2  # the polynomial order of the approximate barrier (pronto_jax.barrier.K_POLY)
+K_POLY = 2  # the polynomial order of the approximate barrier (pronto_jax.core.barrier.K_POLY)
 
 
 # --------------------------------------------------------------------------- tableau
@@ -93,7 +93,7 @@ K_POLY = 2  # the polynomial order of the approximate barrier (pronto_jax.barrie
 
 def _load_discretize():
     try:
-        from pronto_jax import discretize  # noqa: PLC0415
+        from pronto_jax.core import discretize  # noqa: PLC0415
 
         return discretize
     except Exception:  # pronto_jax/__init__ mid-edit or not importable: load the file itself
@@ -105,7 +105,7 @@ def _load_discretize():
 
 
 def get_tableau(integrator):
-    """``pronto_jax.discretize.tableau(integrator)`` (a name or a diffrax ERK instance)."""
+    """``pronto_jax.core.discretize.tableau(integrator)`` (a name or a diffrax ERK instance)."""
     return _load_discretize().tableau(integrator)
 
 
@@ -113,7 +113,7 @@ def get_tableau(integrator):
 
 
 def casadi_barrier(z, delta):
-    """Approximate log barrier β_δ(z) in CasADi, elementwise (exactly pronto_jax.barrier.barrier).
+    """Approximate log barrier β_δ(z) in CasADi, elementwise (exactly pronto_jax.core.barrier.barrier).
 
     ``−log z`` for ``z > δ``; ``((k−1)/k)[((z − kδ)/((k−1)δ))^k − 1] − log δ`` for ``z ≤ δ``, k = 2.
     """
@@ -125,7 +125,7 @@ def casadi_barrier(z, delta):
 
 
 def casadi_hockey_stick(z):
-    """σ(z) = tanh(z) for z ≥ 0, z for z < 0, elementwise (pronto_jax.barrier.hockey_stick)."""
+    """σ(z) = tanh(z) for z ≥ 0, z for z < 0, elementwise (pronto_jax.core.barrier.hockey_stick)."""
     return ca.if_else(z >= 0, ca.tanh(z), z)
 
 
@@ -146,7 +146,7 @@ def _col(e):
 def casadi_rk_step(f, x, u, t, h, params, tab):
     """One explicit RK step with the input held, on CasADi expressions.
 
-    Mirrors ``pronto_jax.discretize.rk_step`` operation by operation:
+    Mirrors ``pronto_jax.core.discretize.rk_step`` operation by operation:
     ``k_i = f(x + h Σ_j a_ij k_j, u, t + c_i h, params)``, ``x + h Σ_i b_i k_i``.
     """
     ks = []
@@ -304,7 +304,7 @@ class IpoptPeer:
         self.tab = tab
         self._params = _Params(params)
         pv = self._params.symbolic
-        self.tau = np.linspace(0.0, 1.0, N + 1)  # t_k = T * tau_k, as pronto_jax.discretize.grid
+        self.tau = np.linspace(0.0, 1.0, N + 1)  # t_k = T * tau_k, as pronto_jax.core.discretize.grid
 
         # ---- symbolic primitives
         xs, us = ca.SX.sym("x", n), ca.SX.sym("u", nu)

@@ -18,7 +18,7 @@ import time
 
 
 def bench_multistart(*, N: int = 500, starts: int = 8, repeats: int = 3, log=print) -> dict:
-    from pronto_jax import examples
+    from pronto_jax.app import examples
     from pronto_jax.missions import multistart as ms, plan
     from pronto_jax.missions.spec import Obstacle
 

@@ -27,9 +27,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import pronto_jax as pj
-from pronto_jax import solver as pj_solver
+from pronto_jax.core import solver as pj_solver
 from pronto_jax.missions import build
-from pronto_jax.projection import rollout
+from pronto_jax.core.projection import rollout
 from pronto_jax.vehicles import medusa
 
 from .ipopt import IpoptPeer

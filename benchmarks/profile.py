@@ -19,7 +19,7 @@ and compares ``iterations × step_data + fallback LQs × lq + trials × trial`` 
 measured warm solve (``trials``: the line search's projections, ``History.trials``).
 Times are CPU seconds of this process (``time.process_time``: other users' load on a
 shared machine inflates wall times but much less the CPU time).  Every piece is the
-package's own function (``pronto_jax.derivatives``, ``regulator``, ``descent``,
+package's own function (``pronto_jax.core.derivatives``, ``regulator``, ``descent``,
 ``projection``), so the profile times the code the solve runs.
 Also reports the compile time split (trace + lower vs XLA compile).
 """
@@ -61,10 +61,10 @@ def profile(N: int = 500, repeats: int = 3, vehicles: int = 0) -> dict:
     import numpy as np
 
     import pronto_jax as pj
-    from pronto_jax import derivatives, discretize, solver
-    from pronto_jax.descent import SHIFT_TRIES, descent_direction, lq_direction
-    from pronto_jax.projection import project
-    from pronto_jax.regulator import regulator_and_costate
+    from pronto_jax.core import derivatives, discretize, solver
+    from pronto_jax.core.descent import SHIFT_TRIES, descent_direction, lq_direction
+    from pronto_jax.core.projection import project
+    from pronto_jax.core.regulator import regulator_and_costate
 
     from . import cases, peers
 
@@ -220,7 +220,7 @@ def _blockwise(prob, mis, tab, t, h):
     import jax.numpy as jnp
     import numpy as np
 
-    from pronto_jax import discretize
+    from pronto_jax.core import discretize
     from pronto_jax.missions import build
     from pronto_jax.vehicles import medusa
 

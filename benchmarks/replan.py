@@ -1,4 +1,4 @@
-"""pronto-bench: the re-planning rate (pronto_jax.replan) on Example 2 flown in the half current.
+"""pronto-bench: the re-planning rate (pronto_jax.app.replan) on Example 2 flown in the half current.
 
 One vehicle, horizon 100 steps, a re-plan every 0.5 s of mission time with at most 5
 Newton iterations (the defaults of ``pronto-jax replan``), the truth
@@ -6,7 +6,7 @@ Newton iterations (the defaults of ``pronto-jax replan``), the truth
 (data preparation, the compiled solve, results to the host; compiles excluded), the
 re-plans per second from the median wall time, the worst re-plan, and the outcome of the
 flight (reached, terminal errors with and without re-planning).  ``replan_times.png`` is
-:func:`pronto_jax.plot.replan_times` of the run.
+:func:`pronto_jax.app.plot.replan_times` of the run.
 """
 from __future__ import annotations
 
@@ -25,8 +25,8 @@ def truth_file() -> str:
 def bench_replan(out=None, *, horizon: int = 100, max_iter: int = 5, period: float = 0.5, log=print) -> dict:
     """Fly Example 2 in its half-current truth twice (the first run compiles; the second is
     measured) and return the numbers; writes ``out/replan_times.png`` when ``out`` is given."""
-    from pronto_jax import examples, plot, replan
-    from pronto_jax.currents import Current
+    from pronto_jax.app import examples, plot, replan
+    from pronto_jax.ocean.currents import Current
     from pronto_jax.missions.file import load_mission
 
     mission = examples.example2()
@@ -78,7 +78,7 @@ def markdown(r) -> str:
     if not r:
         return ""
     return "\n".join([
-        "## Re-planning (pronto_jax.replan)", "",
+        "## Re-planning (pronto_jax.app.replan)", "",
         f"{r['case']}: horizon {r['horizon']} steps, a re-plan every {r['period_s']:g} s, at most "
         f"{r['max_iter']} Newton iterations; {r['replans']} re-plans.", "",
         "| | median | p90 | worst | re-plans/s (median) |", "|---|---|---|---|---|",

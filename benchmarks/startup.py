@@ -25,19 +25,19 @@ def main(argv=None) -> int:
     out = argv[0] if argv else "."
     objective = argv[1] if len(argv) > 1 else "energy"
     import pronto_jax  # noqa: F401
-    from pronto_jax import examples
-    from pronto_jax.cli import freeze_imports, import_in_background
+    from pronto_jax.app import examples
+    from pronto_jax.app.cli import freeze_imports, import_in_background
     from pronto_jax.missions import plan
     t_import = time.perf_counter() - T0
     freeze_imports()  # as `make run` does
-    plotting = import_in_background("pronto_jax.plot")  # as `make run` does: while XLA compiles
+    plotting = import_in_background("pronto_jax.app.plot")  # as `make run` does: while XLA compiles
     if objective == "time":
         res = plan.solve_time(examples.example1("time"))
     else:
         res = plan.solve_energy(examples.example1("energy", T=33.0))
     t_solve = time.perf_counter() - T0
     plotting.join()
-    from pronto_jax import plot
+    from pronto_jax.app import plot
     os.makedirs(out, exist_ok=True)
     paths = plot.save_all(res, out)
     t_plot = time.perf_counter() - T0

@@ -34,7 +34,7 @@ def mission_files(root=None) -> list:
 def _run(target, cache, out, timeout):
     env = dict(os.environ, PRONTO_JAX_CACHE=cache)
     t0 = time.perf_counter()
-    p = subprocess.run([sys.executable, "-m", "pronto_jax.cli", "solve", target, "--quiet", "--out", out],
+    p = subprocess.run([sys.executable, "-m", "pronto_jax.app.cli", "solve", target, "--quiet", "--out", out],
                        capture_output=True, text=True, env=env, timeout=timeout)
     wall = time.perf_counter() - t0
     row = dict(wall_s=wall, exit=p.returncode)

@@ -71,16 +71,16 @@ def _enable_compilation_cache():
 
 _enable_compilation_cache()
 
-from .barrier import barrier, hockey_stick  # noqa: E402
-from .discretize import INTEGRATORS  # noqa: E402
-from .options import Options  # noqa: E402
-from .problem import Problem  # noqa: E402
-from .descent import DirectionKind  # noqa: E402
-from .solution import STATUS_NAMES, History, Solution, Status, status_name  # noqa: E402
-from .solver import solve  # noqa: E402
-from .sensitivity import solve_differentiable  # noqa: E402
-from . import free_sensitivity as _free_rules  # noqa: E402,F401  (registers the free-parameter rules)
-from .batch import solve_batch, stack_problems  # noqa: E402
+from pronto_jax.core.barrier import barrier, hockey_stick  # noqa: E402
+from pronto_jax.core.discretize import INTEGRATORS  # noqa: E402
+from pronto_jax.core.options import Options  # noqa: E402
+from pronto_jax.core.problem import Problem  # noqa: E402
+from pronto_jax.core.descent import DirectionKind  # noqa: E402
+from pronto_jax.core.solution import STATUS_NAMES, History, Solution, Status, status_name  # noqa: E402
+from pronto_jax.core.solver import solve  # noqa: E402
+from pronto_jax.diff.sensitivity import solve_differentiable  # noqa: E402
+from pronto_jax.diff import free_sensitivity as _free_rules  # noqa: E402,F401  (registers the free-parameter rules)
+from pronto_jax.diff.batch import solve_batch, stack_problems  # noqa: E402
 
 __all__ = ["Problem", "Options", "Solution", "History", "solve", "solve_differentiable",
            "solve_batch", "stack_problems", "barrier", "hockey_stick",
@@ -89,9 +89,9 @@ __version__ = "0.1.0"
 
 
 def __getattr__(name):
-    """``RK4`` (:mod:`pronto_jax.discretize`) on first use: it imports diffrax."""
+    """``RK4`` (:mod:`pronto_jax.core.discretize`) on first use: it imports diffrax."""
     if name == "RK4":
-        from .discretize import _rk4_class
+        from pronto_jax.core.discretize import _rk4_class
 
         return _rk4_class()
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -73,12 +73,12 @@ def pytest_collection_modifyitems(config, items):
         item.add_marker(pytest.mark.xdist_group(roots[0]))
 
 
-# -- the reference scenarios at their default grids (pronto_jax.examples) -----------------------
+# -- the reference scenarios at their default grids (pronto_jax.app.examples) -----------------------
 @pytest.fixture(scope="session")
 def ex1_time():
     """Example 1, minimum time (the CPU's bisection search); with the number of traces of the
     mission programs during the search."""
-    from pronto_jax import examples
+    from pronto_jax.app import examples
     from pronto_jax.missions import plan
 
     before = sum(plan.TRACE_COUNT.values())
@@ -89,7 +89,7 @@ def ex1_time():
 @pytest.fixture(scope="session")
 def ex1_energy():
     """Example 1, minimum energy at T = 33 s (N = 500)."""
-    from pronto_jax import examples
+    from pronto_jax.app import examples
     from pronto_jax.missions import plan
 
     return plan.solve_energy(examples.example1("energy", T=33.0))
@@ -98,7 +98,7 @@ def ex1_energy():
 @pytest.fixture(scope="session")
 def ex2_energy():
     """Example 2 (the obstacle), minimum energy at T = 35 s (N = 500)."""
-    from pronto_jax import examples
+    from pronto_jax.app import examples
     from pronto_jax.missions import plan
 
     return plan.solve_energy(examples.example2("energy", T=35.0))
@@ -107,11 +107,11 @@ def ex2_energy():
 # -- the command line, in this process --------------------------------------------------------
 @pytest.fixture
 def cli_main(capsys, monkeypatch, tmp_path):
-    """``pronto_jax.cli.main`` called in this process (no start-up of a new Python and JAX):
+    """``pronto_jax.app.cli.main`` called in this process (no start-up of a new Python and JAX):
     ``cli_main(*args) -> (exit code, stdout, stderr)``, run in ``tmp_path``.  argparse's
     exits (``--help``, usage errors) come back as their codes.  The console script itself
     is exercised by the subprocess tests of test_cli.py and test_reliability.py."""
-    from pronto_jax import cli
+    from pronto_jax.app import cli
 
     monkeypatch.chdir(tmp_path)
 
@@ -154,7 +154,7 @@ def _bounded_worker_memory():
     import ctypes
     import gc
 
-    from pronto_jax import exec_cache
+    from pronto_jax.runtime import exec_cache
 
     exec_cache.clear_memory()
     jax.clear_caches()

@@ -1,4 +1,4 @@
-"""Batches of missions split over devices (pronto_jax.batch)."""
+"""Batches of missions split over devices (pronto_jax.diff.batch)."""
 import json
 import os
 import subprocess
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import pronto_jax as pj
-from pronto_jax.batch import pad_batch, stack_problems
+from pronto_jax.diff.batch import pad_batch, stack_problems
 
 from problems import pendulum, pendulum_l
 
@@ -22,8 +22,8 @@ SCRIPT = textwrap.dedent("""
     sys.path.insert(0, {here!r})
     import jax, jax.numpy as jnp, numpy as np
     import pronto_jax as pj
-    from pronto_jax import batch
-    from pronto_jax.sensitivity import solution_vjp
+    from pronto_jax.diff import batch
+    from pronto_jax.diff.sensitivity import solution_vjp
     from problems import pendulum
 
     probs = [pendulum(T=4.0 + 0.2 * i, N=60, constrained=True, damping=0.1 + 0.02 * i).replace(x0=[0.05 * i, 0.0])
@@ -44,7 +44,7 @@ SCRIPT = textwrap.dedent("""
     if {grads}:
         def total(damping):
             p = dict(stacked.params, damping=damping)
-            from pronto_jax.sensitivity import replace_data
+            from pronto_jax.diff.sensitivity import replace_data
             return jnp.sum(batch.solve_batch(replace_data(stacked, params=p), options=opts, differentiable=True).cost)
         g = jax.grad(total)(stacked.params["damping"])
         g_ref = [float(solution_vjp(p, plain[i], cost=1.0, options=opts).params["damping"])
@@ -123,7 +123,7 @@ MULTIHOST = textwrap.dedent("""
     jax.distributed.initialize(coordinator_address=f"localhost:{{port}}", num_processes=2, process_id=pid)
     import numpy as np
     import pronto_jax as pj
-    from pronto_jax import batch
+    from pronto_jax.diff import batch
     from problems import pendulum
     probs = [pendulum(T=4.0 + 0.2 * i, N=60, constrained=True, damping=0.1 + 0.02 * i).replace(x0=[0.05 * i, 0.0])
              for i in range(6)]
@@ -184,7 +184,7 @@ def test_chunked_batch_equals_one_vmap_and_separate_solves(five_pendulums):
 @pytest.mark.slow  # two compiles of the differentiable batch
 def test_chunked_batch_gradients_equal_the_unchunked_ones(five_pendulums):
     """Gradients through the chunked batch (implicit differentiation) equal the unchunked ones."""
-    from pronto_jax.sensitivity import replace_data
+    from pronto_jax.diff.sensitivity import replace_data
 
     opts = pj.Options(tol=1e-12)
     stacked = stack_problems(five_pendulums)
@@ -201,7 +201,7 @@ def test_chunked_batch_gradients_equal_the_unchunked_ones(five_pendulums):
 
 
 def test_chunk_auto_is_eight_on_a_cpu_and_bad_chunks_are_rejected():
-    from pronto_jax.batch import CPU_CHUNK, chunk_size
+    from pronto_jax.diff.batch import CPU_CHUNK, chunk_size
     cpu = jax.devices("cpu")
     assert chunk_size("auto", cpu) == CPU_CHUNK == 8
     assert chunk_size(None, cpu) is None and chunk_size(3, cpu) == 3

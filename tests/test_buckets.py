@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 import pronto_jax as pj
-from pronto_jax import examples
-from pronto_jax.barrier import barrier, hockey_stick
+from pronto_jax.app import examples
+from pronto_jax.core.barrier import barrier, hockey_stick
 from pronto_jax.missions import build, plan
 from pronto_jax.missions.spec import Obstacle
 

@@ -4,7 +4,7 @@ Run as a user would run it (the installed console script, a subprocess) for one 
 each exit code: a valid plan (Example 1, minimum energy at T = 33 s, shared by the module
 and compared with the Python API's solve, the session fixture ``ex1_energy``), a plan that
 is not valid (1), bad input (2) and Ctrl-C (130).  The other bad-input cases, ``--help``
-and ``examples`` call ``pronto_jax.cli.main`` in this process (the ``cli_main`` fixture of
+and ``examples`` call ``pronto_jax.app.cli.main`` in this process (the ``cli_main`` fixture of
 conftest.py), which spares each the start-up of Python and JAX; all of them as
 subprocesses are the slow ``test_bad_input_exits_2_with_one_line_subprocess``.
 """
@@ -34,7 +34,7 @@ def _command():
     if os.path.exists(exe):
         return [exe]
     found = shutil.which("pronto-jax")
-    return [found] if found else [sys.executable, "-m", "pronto_jax.cli"]
+    return [found] if found else [sys.executable, "-m", "pronto_jax.app.cli"]
 
 
 def run(*args, cwd=None, timeout=900):
@@ -245,7 +245,7 @@ def test_a_swallowed_ctrl_c_still_stops_the_command(monkeypatch, capsys):
     """A KeyboardInterrupt raised inside a garbage-collector callback is printed and dropped by
     the interpreter; the flag the CLI's handler sets makes the next progress message (or the
     end of the command) exit 130 all the same."""
-    from pronto_jax import cli
+    from pronto_jax.app import cli
 
     def swallowed(args):  # what a lost Ctrl-C looks like from here: the handler ran, nothing raised
         cli._INTERRUPTED.set()

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 import pronto_jax as pj
-from pronto_jax import derivatives
-from pronto_jax import solver as core
+from pronto_jax.core import derivatives
+from pronto_jax.core import solver as core
 from problems import pendulum
 
 # -- linear-quadratic: one Newton step, equal to the KKT solution ------------------------
@@ -129,8 +129,8 @@ def test_polish_steps_past_the_tolerance(pendulum_solution):
 
 
 def test_line_search_slope_is_directional_derivative_of_projected_cost():
-    from pronto_jax.descent import lq_direction
-    from pronto_jax.projection import rollout
+    from pronto_jax.core.descent import lq_direction
+    from pronto_jax.core.projection import rollout
 
     prob = pendulum(N=100, constrained=True)
     d = core.discretization(prob, "rk4", (False,))
@@ -170,7 +170,7 @@ def test_line_search_slope_is_directional_derivative_of_projected_cost():
 def test_gains_are_the_regulator_at_the_returned_trajectory(max_iter):
     """``Solution.K`` is the regulator of the returned plan, also when the iteration
     limit stops the solve right after a step (the loop then takes one more pass)."""
-    from pronto_jax.regulator import regulator
+    from pronto_jax.core.regulator import regulator
     prob = pendulum(N=100, constrained=True)
     opts = pj.Options(max_iter=max_iter)
     sol = pj.solve(prob, jnp.full((100, 1), 0.3), options=opts)
@@ -286,7 +286,7 @@ def test_diverging_problem_reports_diverged_with_finite_trajectory():
 
 def test_stagewise_rk_derivatives_equal_autodiff_of_the_step():
     """A, B and ∇²(qᵀF) by the stage-wise chain rule equal jax's derivatives of the composed step."""
-    from pronto_jax import discretize as dz
+    from pronto_jax.core import discretize as dz
 
     def f(x, u, t, p):
         return jnp.array([x[1] * jnp.cos(x[2]) + u[0] * t, -jnp.sin(x[0]) * x[2] + u[0] * u[1],
@@ -399,7 +399,7 @@ def test_stage_advance_rejects_bad_values(value):
 
 
 def test_first_order_direction_is_capped_and_other_tiers_are_not():
-    from pronto_jax.descent import Direction, DirectionKind
+    from pronto_jax.core.descent import Direction, DirectionKind
     z, v = jnp.ones((5, 2)), jnp.full((4, 1), 2.0)
     d = Direction(z, v, jnp.array(-4.0e3), jnp.array(True))  # decrement 2000
     J = jnp.array(24.0)
@@ -421,7 +421,7 @@ def test_problem_functions_are_jitted_once_each():
     """``problem.traced_once`` (for the dynamics): one ``jax.jit`` per function, whose trace
     every call site shares, with the same values; a callable that cannot be weakly referenced
     is used as it is."""
-    from pronto_jax import problem as problem_mod
+    from pronto_jax.core import problem as problem_mod
 
     def f(x, u, t, p):
         return -x + u * jnp.cos(t)
@@ -446,7 +446,7 @@ def test_barrier_schedule_is_optax_exponential_decay(start, end, stages):
     """The continuation values are optax's exponential decay (an independent implementation)
     at the stage indices, end points exact; one stage is the final value alone."""
     import optax
-    from pronto_jax.barrier import schedule
+    from pronto_jax.core.barrier import schedule
     rate = (end / start) ** (1.0 / (stages - 1))
     sched = optax.exponential_decay(init_value=start, transition_steps=1, decay_rate=rate)
     ref = np.array([float(sched(k)) for k in range(stages)])
@@ -499,7 +499,7 @@ def test_per_step_derivatives_are_traced_once_for_every_grid():
 def test_tableau_static_argument_is_keyed_by_value():
     """The RK tableau, a static argument of the per-step jits, is equal by value (the same
     tableau built twice shares their traces) and differs for another tableau."""
-    from pronto_jax import discretize
+    from pronto_jax.core import discretize
     rk4 = discretize.tableau("rk4")
     copy = discretize.Tableau(*(np.array(v, copy=True) if isinstance(v, np.ndarray) else v for v in rk4))
     a, b = derivatives._ByValue(rk4), derivatives._ByValue(copy)

@@ -1,4 +1,4 @@
-"""Exports of a plan (pronto_jax.export): ROS 2 bags, MAVLink missions, QGroundControl plans and
+"""Exports of a plan (pronto_jax.missions.export): ROS 2 bags, MAVLink missions, QGroundControl plans and
 GPX, each read back by its own library's reader, and the way-point sampling's cross-track bound.
 
 The sampler is checked against an independent measure: the two-way (Hausdorff) distance between
@@ -19,9 +19,9 @@ import tomllib
 import numpy as np
 import pytest
 
-from pronto_jax import cli
-from pronto_jax import export as ex
-from pronto_jax.geo import Geo
+from pronto_jax.app import cli
+from pronto_jax.missions import export as ex
+from pronto_jax.ocean.geo import Geo
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -426,7 +426,7 @@ def test_cli_export_writes_the_default_paths(synthetic, tmp_path, cli_main):
 
 
 def _one_line_error(args, cwd):
-    r = subprocess.run([sys.executable, "-m", "pronto_jax.cli", *map(str, args)], cwd=cwd, capture_output=True,
+    r = subprocess.run([sys.executable, "-m", "pronto_jax.app.cli", *map(str, args)], cwd=cwd, capture_output=True,
                        text=True, timeout=120)
     lines = r.stderr.strip().splitlines()
     return r.returncode, lines
@@ -469,7 +469,7 @@ def test_fresh_plans_of_example4_and_the_gridded_current_mission_keep_the_bound(
     for args, name in ((["example4", "--objective", "energy", "--N", "200"], "ex4"),
                        ([os.path.join(ROOT, "missions", "ocean_gyre.toml"), "--N", "300", "--export", "mavlink"],
                         "gyre")):
-        r = subprocess.run([sys.executable, "-m", "pronto_jax.cli", "solve", *args, "--out", tmp_path / name,
+        r = subprocess.run([sys.executable, "-m", "pronto_jax.app.cli", "solve", *args, "--out", tmp_path / name,
                             "--quiet", "--dpi", "40"], capture_output=True, text=True, timeout=900)
         assert r.returncode in (0, 1), r.stderr
         plan = ex.load_plan(tmp_path / name)

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pronto_jax import exec_cache
+from pronto_jax.runtime import exec_cache
 
 _ENV_KEEP = {k: v for k, v in os.environ.items() if k != "PRONTO_JAX_CACHE"}
 
@@ -28,7 +28,7 @@ _LAPACK_CHILD = """
 import json, sys
 import jax, jax.numpy as jnp
 import numpy as np
-from pronto_jax import exec_cache
+from pronto_jax.runtime import exec_cache
 
 def _chol_solve(G, b):
     L = jnp.linalg.cholesky(G)
@@ -176,7 +176,7 @@ def _solve_twice(tmp_path, toml, *extra, then=None):
     plans, errs = [], []
     for run in range(2):
         out = tmp_path / f"out{run}"
-        p = subprocess.run([sys.executable, "-m", "pronto_jax.cli", "solve", str(path), "--quiet", "--out", str(out),
+        p = subprocess.run([sys.executable, "-m", "pronto_jax.app.cli", "solve", str(path), "--quiet", "--out", str(out),
                             *extra], capture_output=True, text=True, env=env, timeout=900)
         assert p.returncode in (0, 1), f"run {run + 1}: exit {p.returncode}: {p.stderr[-2000:]}"
         with np.load(out / "trajectory.npz") as z:
@@ -205,7 +205,7 @@ def test_four_vehicles_twice_and_after_a_damaged_entry(tmp_path):
     victim = sorted(folder.iterdir(), key=lambda p: p.stat().st_size)[-1]
     _flip(victim)
     env = dict(_ENV_KEEP, PRONTO_JAX_CACHE=str(tmp_path / "cache"))
-    p = subprocess.run([sys.executable, "-m", "pronto_jax.cli", "solve", str(tmp_path / "fleet.toml"), "--quiet",
+    p = subprocess.run([sys.executable, "-m", "pronto_jax.app.cli", "solve", str(tmp_path / "fleet.toml"), "--quiet",
                         "--out", str(tmp_path / "out2"), "--starts", "1"], capture_output=True, text=True, env=env,
                        timeout=900)
     assert p.returncode == 0, p.stderr[-2000:]
@@ -240,7 +240,7 @@ def test_a_fleet_after_warmup(tmp_path):
     """``pronto-jax warmup --vehicles 4`` and then a four-vehicle mission, twice."""
     cache = tmp_path / "cache"
     env = dict(_ENV_KEEP, PRONTO_JAX_CACHE=str(cache))
-    w = subprocess.run([sys.executable, "-m", "pronto_jax.cli", "warmup", "--vehicles", "4", "--obstacles", "0",
+    w = subprocess.run([sys.executable, "-m", "pronto_jax.app.cli", "warmup", "--vehicles", "4", "--obstacles", "0",
                         "--currents", "none", "--objectives", "energy", "--N", "100", "--quiet"],
                        capture_output=True, text=True, env=env, timeout=900)
     assert w.returncode == 0, w.stderr[-2000:]

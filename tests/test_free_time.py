@@ -1,4 +1,4 @@
-"""Free static parameters (the final time) as decision variables: pronto_jax.free.
+"""Free static parameters (the final time) as decision variables: pronto_jax.core.free.
 
 Checked against independent references: the closed-form inner LQ of a double
 integrator minimised over T by scipy, finite differences of the discrete cost and
@@ -13,10 +13,10 @@ import jax.numpy as jnp
 from scipy.optimize import minimize_scalar
 
 import pronto_jax as pj
-from pronto_jax.barrier import barrier as _beta
-from pronto_jax import free
-from pronto_jax import derivatives
-from pronto_jax.solver import _first_order_data, discretization
+from pronto_jax.core.barrier import barrier as _beta
+from pronto_jax.core import free
+from pronto_jax.core import derivatives
+from pronto_jax.core.solver import _first_order_data, discretization
 
 # -- a double integrator with J(T) in closed form ------------------------------------------
 W_TIME, RHO, GOAL = 0.5, 50.0, np.array([1.0, 0.0])
@@ -84,7 +84,7 @@ def _point(prob, seed=0):
     rng = np.random.default_rng(seed)
     u = jnp.asarray(0.3 * rng.standard_normal((prob.N, 1)))
     d = discretization(prob)
-    from pronto_jax.projection import rollout
+    from pronto_jax.core.projection import rollout
     x = rollout(d.step, prob.x0, u, d.t)
     return x, u, free.theta_of(prob)
 
@@ -277,19 +277,19 @@ def _check_min_time(mis):
 
 @pytest.mark.slow  # the default suite's cold compile time (issue 13); CI runs it
 def test_example1_min_time_in_one_solve_matches_ipopt():
-    from pronto_jax import examples
+    from pronto_jax.app import examples
     _check_min_time(examples.example1("time", N=100))
 
 
 @pytest.mark.slow
 def test_example3_min_time_in_one_solve_matches_ipopt():
-    from pronto_jax import examples
+    from pronto_jax.app import examples
     _check_min_time(examples.example3("time", N=200))
 
 
 @pytest.mark.slow
 def test_obstacle_mission_min_time_matches_ipopt():
-    from pronto_jax import examples
+    from pronto_jax.app import examples
     _check_min_time(examples.example2("time", N=100))
 
 
@@ -302,7 +302,7 @@ def test_two_vehicle_crossing_min_time_matches_ipopt():
 def test_min_time_cross_checked_by_the_bisection_search():
     """The search over T (smallest T whose fixed-T plan is valid, a different problem: soft terminal
     penalty, 0.5 m / 10° validity) lands near the one-solve minimum time and counts its solves."""
-    from pronto_jax import examples
+    from pronto_jax.app import examples
     from pronto_jax.missions import plan
     mis = examples.example1("time", N=100)
     free_res = plan.solve_time(mis)
@@ -318,9 +318,9 @@ def test_min_time_cross_checked_by_the_bisection_search():
 def test_weighted_tradeoff_matches_the_fixed_T_sweep():
     """energy + w·T with T free, one batched call over w; at each T*(w) the fixed-T problem's minimum
     energy is the same (0.5 %), and its slope dE*/dT there is −w (the optimality condition in T)."""
-    from pronto_jax import examples
+    from pronto_jax.app import examples
     from pronto_jax.missions import build, mintime, plan
-    from pronto_jax.sensitivity import replace_data
+    from pronto_jax.diff.sensitivity import replace_data
     mis = examples.example1("time", N=100)
     weights = np.array([2.0, 4.0, 8.0])
     out = mintime.weighted_tradeoff(mis, weights)
@@ -347,9 +347,9 @@ def test_weighted_tradeoff_matches_the_fixed_T_sweep():
 # -- derivatives of the minimum time -------------------------------------------------------------
 @pytest.mark.slow
 def test_dT_star_d_obstacle_centre_matches_resolved_minimum_times():
-    from pronto_jax import examples
+    from pronto_jax.app import examples
     from pronto_jax.missions import build, mintime
-    from pronto_jax.sensitivity import POLISH_TOL, replace_data
+    from pronto_jax.diff.sensitivity import POLISH_TOL, replace_data
     mis = examples.example2("time", N=100)
     prob = mintime.time_problem(mis)
     g = build.guess(mis, float(prob.T))
@@ -391,9 +391,9 @@ def test_free_T_under_vmap_and_solve_batch(di_solution):
 def test_dT_star_d_current_strength_matches_resolved_minimum_times():
     """d T*/d (Example 1's current strength, 0.8 m/s) against central differences of re-solved
     minimum times."""
-    from pronto_jax import examples
+    from pronto_jax.app import examples
     from pronto_jax.missions import build, mintime
-    from pronto_jax.sensitivity import POLISH_TOL, replace_data
+    from pronto_jax.diff.sensitivity import POLISH_TOL, replace_data
     mis = examples.example1("time", N=100)
     prob = mintime.time_problem(mis)
     g = build.guess(mis, float(prob.T))

@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 
 import pronto_jax as pj
-from pronto_jax import examples
+from pronto_jax.app import examples
 from pronto_jax.missions import build
-from pronto_jax.sensitivity import replace_data, solve_differentiable
+from pronto_jax.diff.sensitivity import replace_data, solve_differentiable
 
 RTOL = 1e-6
 

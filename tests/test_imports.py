@@ -127,3 +127,50 @@ def test_pronto_bench_has_no_import_cycle():
     assert "pronto_bench.cli" not in graph["pronto_bench.profile"]
     cycle = find_cycle(graph)
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+#: pronto_jax's layers, lowest first: a module may import its own layer and the ones before it.
+LAYERS = ["runtime", "core", "diff", "ocean", "vehicles", "missions", "app"]
+
+
+def layer_violations(graph: dict, package: str, layers=LAYERS) -> list:
+    """``[(importer, imported)]`` for every edge from a layer to a higher one, or from inside a
+    layer to the package's own ``__init__`` (the facade is for users, not for the layers)."""
+    rank = {name: i for i, name in enumerate(layers)}
+
+    def layer(module):
+        parts = module.split(".")
+        return rank.get(parts[1]) if len(parts) > 1 else None
+
+    bad = []
+    for a, edges in graph.items():
+        la = layer(a)
+        if la is None:
+            continue
+        for b in edges:
+            lb = layer(b)
+            if b == package or (lb is not None and lb > la):
+                bad.append((a, b))
+    return sorted(bad)
+
+
+def test_every_module_sits_in_a_layer():
+    files = module_files(ROOT / "pronto_jax", "pronto_jax")
+    loose = [m for m in files if m != "pronto_jax" and m.split(".")[1] not in LAYERS]
+    assert not loose, f"modules outside the layers {LAYERS}: {loose}"
+
+
+def test_no_layer_imports_a_higher_one():
+    graph = import_graph(ROOT / "pronto_jax", "pronto_jax")
+    bad = layer_violations(graph, "pronto_jax")
+    assert not bad, "imports against the layers: " + ", ".join(f"{a} -> {b}" for a, b in bad)
+
+
+def test_layer_rule_finds_an_upward_import(tmp_path):
+    _write(tmp_path, {"pkg/__init__.py": "", "pkg/core/__init__.py": "", "pkg/app/__init__.py": "",
+                      "pkg/app/cli.py": "from pkg.core import solver\n",
+                      "pkg/core/solver.py": "def f():\n    from pkg.app import cli\n",
+                      "pkg/core/options.py": "from pkg import x\n"})
+    graph = import_graph(tmp_path / "pkg", "pkg")
+    assert layer_violations(graph, "pkg", ["core", "app"]) == [("pkg.core.options", "pkg"),
+                                                               ("pkg.core.solver", "pkg.app.cli")]

@@ -39,8 +39,8 @@ def _load_peer():
 
 
 peer_mod = _load_peer()
-jbarrier = _load("pronto_jax.barrier", "pronto_jax/barrier.py")
-discretize = _load("pronto_jax.discretize", "pronto_jax/discretize.py")
+jbarrier = _load("pronto_jax.core.barrier", "pronto_jax/barrier.py")
+discretize = _load("pronto_jax.core.discretize", "pronto_jax/discretize.py")
 
 IpoptPeer = peer_mod.IpoptPeer
 solve_ipopt = peer_mod.solve_ipopt
@@ -264,7 +264,7 @@ def test_hard_constraints_on_grid_k_below_N():
 
 
 def test_barrier_objective_assembly():
-    """peer.cost = Σ_{k<N} h[l + ε Σ_j β_δ(σ_j(c_j))](x_k, u_k, t_k) + m(x_N), from pronto_jax.barrier."""
+    """peer.cost = Σ_{k<N} h[l + ε Σ_j β_δ(σ_j(c_j))](x_k, u_k, t_k) + m(x_N), from pronto_jax.core.barrier."""
     N, T, eps, delta = 15, 2.5, 0.03, 0.2
 
     def l(x, u, t, p):

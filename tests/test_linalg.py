@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from pronto_jax import linalg
+from pronto_jax.core import linalg
 
 
 @pytest.fixture(scope="module")

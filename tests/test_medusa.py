@@ -18,7 +18,7 @@ import pytest  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 from scipy.optimize import brentq  # noqa: E402
 
-from pronto_jax import currents as cu  # noqa: E402
+from pronto_jax.ocean import currents as cu  # noqa: E402
 from pronto_jax.vehicles import medusa as md  # noqa: E402
 
 # ---- the parameter table, typed in again for independent checks

@@ -11,9 +11,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pronto_jax import examples
-from pronto_jax.currents import Current
-from pronto_jax.missions.file import MissionFileError, load_mission, loads_mission, mission_to_toml, save_mission
+from pronto_jax.app import examples
+from pronto_jax.ocean.currents import Current
+from pronto_jax.missions.file import (MissionFileError, load_mission, loads_mission, mission_to_toml, save_mission)
 from pronto_jax.missions.spec import Formation, Mission, Obstacle, Tuning, Vehicle, Waypoint, formation_places
 from pronto_jax.missions.waypoints import leg_goals
 from pronto_jax.vehicles.medusa import MedusaParams

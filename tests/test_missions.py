@@ -6,7 +6,7 @@ and ``ex2_energy`` (conftest.py), which other modules check too.
 import numpy as np
 import pytest
 
-from pronto_jax import examples
+from pronto_jax.app import examples
 from pronto_jax.missions import formation_places, plan, solve_energy, solve_mission, solve_time, tradeoff
 from pronto_jax.vehicles import medusa
 
@@ -108,7 +108,7 @@ def test_example4_formation_square():
 def test_minimum_time_strategies_agree(tmp_path, monkeypatch):
     """Bisection (one solve at a time) and the batched search reach the same bracket."""
     import jax
-    from pronto_jax import exec_cache
+    from pronto_jax.runtime import exec_cache
     mis = examples.example1("time")
     batch = 4
     lo, hi = mis.T_bounds

@@ -47,7 +47,7 @@ def test_obstacle_position_track_and_velocity():
     np.testing.assert_allclose(p2 - p1, v_end, atol=1e-2)
     # the JAX spline of the constraint is the same curve
     import jax.numpy as jnp
-    from pronto_jax.ocean import track_interpolator, track_position
+    from pronto_jax.ocean.fields import track_interpolator, track_position
     itp = track_interpolator(o.track)
     for t in (3.0, 17.5, 29.0, 35.0, -2.0):
         np.testing.assert_allclose(np.asarray(track_position(itp, jnp.asarray(t))), o.position(t), atol=1e-10)
@@ -91,7 +91,7 @@ def test_track_obstacle_gives_the_constant_velocity_plan(crossing):
 
 @pytest.mark.slow  # the default suite's cold compile time (issue 13); CI runs it
 def test_map_and_animation_show_the_moving_obstacle(crossing, tmp_path):
-    from pronto_jax import plot
+    from pronto_jax.app import plot
 
     fig = plot.mission_map(crossing)
     assert [ln for ln in fig.axes[0].lines if ln.get_gid() == "obstacle_path"]

@@ -10,8 +10,8 @@ import math
 import numpy as np
 import pytest
 
-from pronto_jax import examples
-from pronto_jax.currents import Current
+from pronto_jax.app import examples
+from pronto_jax.ocean.currents import Current
 from pronto_jax.missions import build, multistart as ms, plan, solve_mission
 from pronto_jax.missions.file import loads_mission, mission_to_toml
 from pronto_jax.missions.spec import Mission, Obstacle, Tuning, Vehicle
@@ -166,7 +166,7 @@ def test_example2_one_program_for_the_mission_shape(ex2):
 def test_map_draws_the_candidates_faint(ex2):
     import matplotlib
     matplotlib.use("Agg")
-    from pronto_jax import plot
+    from pronto_jax.app import plot
     res, _ = ex2
     fig = plot.mission_map(res)
     lines = [ln for ln in fig.axes[0].lines if ln.get_gid() == "candidate"]
@@ -178,7 +178,7 @@ def test_map_draws_the_candidates_faint(ex2):
 
 @pytest.mark.slow  # the default suite's cold compile time (issue 13); CI runs it
 def test_cli_starts_and_summary(ex2, tmp_path, capsys):
-    from pronto_jax import cli
+    from pronto_jax.app import cli
     out = tmp_path / "ex2"
     rc = cli.main(["solve", "example2", "--N", str(N), "--starts", "8", "--out", str(out), "--quiet"])
     assert rc == 0

@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from pronto_jax import examples
-from pronto_jax.currents import Current
+from pronto_jax.app import examples
+from pronto_jax.ocean.currents import Current
 from pronto_jax.missions import build, mintime, multistart as ms
 from pronto_jax.missions.file import loads_mission
 from pronto_jax.missions.spec import Mission, Obstacle, Vehicle

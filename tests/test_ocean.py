@@ -1,4 +1,4 @@
-"""Gridded currents from files (pronto_jax.ocean): interpolation, same plans as the analytic
+"""Gridded currents from files (pronto_jax.ocean.fields): interpolation, same plans as the analytic
 fields, land, geographic frame, and bad files refused with one line.
 
 The solves share compiles: every mission on the 9 x 7 x 5 grid has one structure (one vehicle,
@@ -11,9 +11,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pronto_jax import cli, ocean, synthetic
-from pronto_jax.currents import Current
-from pronto_jax.geo import Geo
+from pronto_jax.app import cli
+from pronto_jax.ocean import fields as ocean, synthetic
+from pronto_jax.ocean.currents import Current
+from pronto_jax.ocean.geo import Geo
 from pronto_jax.missions import plan
 from pronto_jax.missions.file import MissionFileError, load_mission
 from pronto_jax.missions.spec import Mission, Vehicle
@@ -264,7 +265,7 @@ def test_make_ocean_command_writes_a_cf_file(tmp_path, capsys):
 
 @pytest.mark.slow  # the default suite's cold compile time (issue 13); CI runs it
 def test_map_of_a_gridded_current(uniform_pair, tmp_path):
-    from pronto_jax import plot
+    from pronto_jax.app import plot
 
     grid, _ = uniform_pair
     fig = plot.mission_map(grid)

@@ -4,7 +4,7 @@ land by land_safety, measured against the file's land cells themselves (not the 
 import numpy as np
 import pytest
 
-from pronto_jax import synthetic
+from pronto_jax.ocean import synthetic
 from pronto_jax.missions import solve_mission
 from pronto_jax.missions.file import load_mission
 

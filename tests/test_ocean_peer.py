@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pronto_jax import ocean, synthetic
-from pronto_jax.geo import Geo
+from pronto_jax.ocean import fields as ocean, synthetic
+from pronto_jax.ocean.geo import Geo
 from pronto_jax.missions import build, plan
 from pronto_jax.missions.spec import Mission, Vehicle
 

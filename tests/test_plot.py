@@ -17,7 +17,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Circle, Polygon  # noqa: E402
 from matplotlib.quiver import Quiver  # noqa: E402
 
-from pronto_jax import examples, plot  # noqa: E402
+from pronto_jax.app import examples, plot  # noqa: E402
 from pronto_jax.missions import plan  # noqa: E402
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -183,7 +183,7 @@ def test_animate(formation, tmp_path):
 
 
 def test_atomic_path_leaves_nothing_on_failure(tmp_path):
-    from pronto_jax.io import atomic_path
+    from pronto_jax.runtime.io import atomic_path
 
     target = tmp_path / "out.png"
     with pytest.raises(KeyboardInterrupt):

@@ -10,7 +10,7 @@ For every generated mission ``solve_energy`` must
   integrated with scipy's DOP853 at tight tolerances one grid interval at a time under
   the plan's feedback law with ``Solution.K``, the propeller speeds saturated at
   [n_min, n_max]; obstacle clearance, vehicle separation, propeller speeds and the
-  terminal errors are checked with numpy on a dense time grid (``pronto_jax.verify``
+  terminal errors are checked with numpy on a dense time grid (``pronto_jax.core.verify``
   is not used).  The law is ``u(t) = u_k + K_k (x̂_k(t) − x(t))`` with ``x̂_k`` the
   plan's cubic Hermite interpolant on the interval, the law ``missions.plan``
   certifies and documents.  (Holding ``x_k`` over the interval instead costs an

@@ -4,7 +4,7 @@
 Bad input is rejected before anything is compiled: through the Python API with a
 ``ValueError`` naming the argument or key, through the command line with exit code 2
 and ONE line on stderr (no traceback), and nothing may be written for them.  The CLI
-cases call ``pronto_jax.cli.main`` in this process (the ``cli_main`` fixture of
+cases call ``pronto_jax.app.cli.main`` in this process (the ``cli_main`` fixture of
 conftest.py); as subprocesses of the installed command, all started at once, they are the
 slow ``test_bad_input_cli_subprocess`` (test_too_large_a_grid_is_refused_at_once and
 test_cli.py run the command itself for exit code 2 in the default suite).
@@ -36,9 +36,9 @@ import numpy as np
 import pytest
 
 import pronto_jax as pj
-from pronto_jax import examples
+from pronto_jax.app import examples
 from pronto_jax.missions.file import MissionFileError, load_mission, loads_mission, save_mission
-from pronto_jax import memory
+from pronto_jax.runtime import memory
 from pronto_jax.missions import solve_mission
 from pronto_jax.missions.plan import POSITION_TOL_M, search_T, solve_energy
 from pronto_jax.missions.spec import Formation, Mission, Obstacle, Vehicle
@@ -52,7 +52,7 @@ def _command():
     if os.path.exists(exe):
         return [exe]
     found = shutil.which("pronto-jax")
-    return [found] if found else [sys.executable, "-m", "pronto_jax.cli"]
+    return [found] if found else [sys.executable, "-m", "pronto_jax.app.cli"]
 
 
 def run_cli(*args, cwd=None, timeout=600):
@@ -231,7 +231,7 @@ def test_memory_estimate_grows_with_the_grid_the_batch_and_the_stages():
 
 _PEAK_RSS = """
 import sys
-from pronto_jax import examples
+from pronto_jax.app import examples
 from pronto_jax.missions import build, plan, spec
 N = int(sys.argv[1])
 mission = examples.example1("energy", T=33.0, N=N).replace(tuning=spec.Tuning(max_iter=3, barrier_stages=1))
@@ -275,7 +275,7 @@ def test_mission_file_errors_name_the_file(tmp_path):
 def test_unwritable_output_api(tmp_path):
     """Writing below a regular file fails with an OSError naming the path (the API's
     writers raise OSError for the file system, ValueError for bad values)."""
-    from pronto_jax import cli
+    from pronto_jax.app import cli
 
     plain = tmp_path / "plain_file"
     plain.write_text("not a directory")

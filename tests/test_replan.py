@@ -1,4 +1,4 @@
-"""Re-planning in the loop (pronto_jax.replan): the shifted warm start, the truth flight, the
+"""Re-planning in the loop (pronto_jax.app.replan): the shifted warm start, the truth flight, the
 loop on a small mission, appear_at in mission files, the CLI; the issue's two scenarios (slow)."""
 import json
 import math
@@ -8,15 +8,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pronto_jax import examples, replan
-from pronto_jax.barrier import barrier, hockey_stick
-from pronto_jax.cli import main
-from pronto_jax.currents import Current
+from pronto_jax.app import examples, replan
+from pronto_jax.core.barrier import barrier, hockey_stick
+from pronto_jax.app.cli import main
+from pronto_jax.ocean.currents import Current
 from pronto_jax.missions import build
 from pronto_jax.missions.file import MissionFileError, loads_mission, mission_to_toml
 from pronto_jax.missions.plan import HEADING_TOL_DEG, POSITION_TOL_M
 from pronto_jax.missions.spec import Mission, Obstacle, Vehicle
-from pronto_jax.verify import resimulate
+from pronto_jax.core.verify import resimulate
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 HORIZON = 20
@@ -263,7 +263,7 @@ def test_two_vehicles_obstacle_appears_halfway():
 
 @pytest.mark.slow  # the default suite's cold compile time (issue 13); CI runs it
 def test_replan_figures(same_truth):
-    from pronto_jax import plot
+    from pronto_jax.app import plot
 
     res = same_truth
     ax = plot.replan_paths(res).axes[0]

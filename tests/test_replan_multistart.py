@@ -1,5 +1,5 @@
 """Re-planning starts from the solve command's plan (issue 34): the first plan of
-pronto_jax.replan is pronto_jax.missions.solve_mission's (the multi-start, the mission's N), and
+pronto_jax.app.replan is pronto_jax.missions.solve_mission's (the multi-start, the mission's N), and
 a re-plan made from scratch when an obstacle appears runs a small multi-start of its own.
 
 The pieces run in the default suite; the flown scenarios (Example 2 in its half current, the
@@ -11,8 +11,8 @@ import os
 import numpy as np
 import pytest
 
-from pronto_jax import examples, replan
-from pronto_jax.cli import main
+from pronto_jax.app import examples, replan
+from pronto_jax.app.cli import main
 from pronto_jax.missions import multistart, solve_mission
 from pronto_jax.missions.file import load_mission
 from pronto_jax.missions.plan import POSITION_TOL_M

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pronto_jax import examples
+from pronto_jax.app import examples
 from pronto_jax.missions import plan, route, solve_mission
 from pronto_jax.missions.spec import Formation, Mission, Vehicle, Waypoint
 from pronto_jax.vehicles import medusa
@@ -171,11 +171,11 @@ def test_bad_route_file_exits_2_with_one_line(case, tmp_path, capsys):
     path.write_text(text)
     argv = ["solve", str(path), "--out", str(tmp_path / "o")]
     if case == "radius-zero":  # one through the installed entry point, the others in-process
-        proc = subprocess.run([sys.executable, "-m", "pronto_jax.cli", *argv], capture_output=True, text=True,
+        proc = subprocess.run([sys.executable, "-m", "pronto_jax.app.cli", *argv], capture_output=True, text=True,
                               timeout=120)
         rc, err = proc.returncode, proc.stderr
     else:
-        from pronto_jax import cli
+        from pronto_jax.app import cli
         rc, err = cli.main(argv), capsys.readouterr().err
     assert rc == 2, err
     lines = [ln for ln in err.splitlines() if ln.strip()]

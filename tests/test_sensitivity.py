@@ -1,4 +1,4 @@
-"""Implicit differentiation of the optimum (pronto_jax.sensitivity).
+"""Implicit differentiation of the optimum (pronto_jax.diff.sensitivity).
 
 (a) an LQ problem: d(u*)/d(x0) against the closed form of a direct KKT solve (numpy),
     and d(u*)/d(data in the dynamics, T) against differences of that closed form;
@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 import pronto_jax as pj
-from pronto_jax import examples
+from pronto_jax.app import examples
 from pronto_jax.missions import build
-from pronto_jax.sensitivity import lq_affine, replace_data, solution_jvp, solution_vjp, solve_differentiable
+from pronto_jax.diff.sensitivity import (lq_affine, replace_data, solution_jvp, solution_vjp, solve_differentiable)
 
 # -- (a) an LQ problem ------------------------------------------------------------------------
 LQ_N, LQ_T = 30, 3.0
@@ -186,7 +186,7 @@ def _primitives(jaxpr, out=None):
 
 def _factorising_scans(jaxpr, out=None):
     """The scans whose own body factorises a matrix: a ``cholesky`` primitive, or the ``sqrt``
-    of the column-by-column Cholesky of ``pronto_jax.linalg`` (small matrices)."""
+    of the column-by-column Cholesky of ``pronto_jax.core.linalg`` (small matrices)."""
     out = [0] if out is None else out
     jaxpr = getattr(jaxpr, "jaxpr", jaxpr)
     for eqn in jaxpr.eqns:

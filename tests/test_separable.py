@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 
 import pronto_jax as pj
-from pronto_jax import discretize as dz
-from pronto_jax.currents import Current
+from pronto_jax.core import discretize as dz
+from pronto_jax.ocean.currents import Current
 from pronto_jax.missions import build
 from pronto_jax.missions.spec import Mission, Vehicle
-from pronto_jax.problem import check_separable
+from pronto_jax.core.problem import check_separable
 from pronto_jax.vehicles.medusa import MedusaParams
 
 # heterogeneous, non-contiguous blocks: 3 states + 1 input, 2 states + 0 inputs, 4 states + 2 inputs

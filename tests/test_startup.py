@@ -1,4 +1,4 @@
-"""A fresh process's start: lazy imports, the numpy guess, the executable cache (pronto_jax.exec_cache)."""
+"""A fresh process's start: lazy imports, the numpy guess, the executable cache (pronto_jax.runtime.exec_cache)."""
 import json
 import os
 import subprocess
@@ -9,7 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pronto_jax import discretize, exec_cache
+from pronto_jax.core import discretize
+from pronto_jax.runtime import exec_cache
 from pronto_jax.missions import build
 
 
@@ -22,7 +23,7 @@ def test_rk4_tableau_without_diffrax_is_the_diffrax_one():
 
 
 def test_plan_path_imports_no_diffrax_optax_or_matplotlib():
-    code = ("import sys, pronto_jax; from pronto_jax import cli, examples; "
+    code = ("import sys, pronto_jax; from pronto_jax.app import cli, examples; "
             "from pronto_jax.missions import plan, build, solve_mission; "
             "m = examples.example2(); build.build_problem(m); build.guess(m, 35.0); "
             "print([k for k in ('diffrax', 'optax', 'equinox', 'matplotlib') if k in sys.modules])")
@@ -33,7 +34,7 @@ def test_plan_path_imports_no_diffrax_optax_or_matplotlib():
 
 
 def test_numpy_guess_matches_the_traced_one():
-    from pronto_jax import examples
+    from pronto_jax.app import examples
 
     for m in (examples.example1("energy", N=60), examples.example3("time", N=60)):
         a = build.guess(m, 30.0)  # numpy
@@ -46,7 +47,7 @@ def test_numpy_guess_matches_the_traced_one():
 def test_describe_is_stable_or_refuses():
     assert exec_cache.describe((1, 2.5, "a", None)) == exec_cache.describe((1, 2.5, "a", None))
     assert exec_cache.describe(2.5) != exec_cache.describe(2.5000000000000004)
-    assert exec_cache.describe(discretize.grid) == "pronto_jax.discretize.grid"
+    assert exec_cache.describe(discretize.grid) == "pronto_jax.core.discretize.grid"
     with pytest.raises(exec_cache.Uncacheable):
         exec_cache.describe(lambda x: x)
     with pytest.raises(exec_cache.Uncacheable):
@@ -104,7 +105,8 @@ def test_save_and_load(tmp_path, monkeypatch):
 _CHILD = """
 import json, sys, time
 t0 = time.perf_counter()
-from pronto_jax import examples, exec_cache
+from pronto_jax.app import examples
+from pronto_jax.runtime import exec_cache
 from pronto_jax.missions import plan
 from pronto_jax.missions.spec import Obstacle
 obs = [Obstacle((20.0, 2.5), 1.0, 0.5), Obstacle((10.0, 3.0), 0.8, 0.5), Obstacle((31.0, -1.0), 0.6, 0.5)]
@@ -159,7 +161,7 @@ def test_tracing_pauses_the_garbage_collector_and_restores_it():
 _JAX_CACHE_CHILD = """
 import os, sys
 import jax, jax.numpy as jnp
-from pronto_jax import exec_cache
+from pronto_jax.runtime import exec_cache
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 def saved_here(x):
@@ -193,7 +195,8 @@ _PRIME_CHILD = """
 import functools, sys
 import jax
 from jax._src import compiler
-from pronto_jax import examples, verify
+from pronto_jax.app import examples
+from pronto_jax.core import verify
 from pronto_jax.missions import plan
 (solve, a0, s0), (check, a1, s1) = plan.single_program(examples.example1("energy", N=60), 33.0)
 sol = jax.eval_shape(functools.partial(solve, **s0), *a0)
@@ -247,7 +250,7 @@ def test_compile_options_are_part_of_the_key_and_reach_xla(tmp_path, monkeypatch
 def test_program_options_of_a_plan():
     """The verification compiles without LLVM optimisation; the last solve, which finishes
     compiling alone, with its code generation split across the cores; the rest as XLA does."""
-    from pronto_jax import examples
+    from pronto_jax.app import examples
     from pronto_jax.missions import plan
 
     assert jax.default_backend() == "cpu"
@@ -300,7 +303,7 @@ def test_background_import_waits_for_xla_and_pauses_the_collector(tmp_path, monk
     import gc
     import time
 
-    from pronto_jax import cli
+    from pronto_jax.app import cli
 
     (tmp_path / "pj_bg_probe.py").write_text("import gc\nCOLLECTOR_ON = gc.isenabled()\n")
     monkeypatch.syspath_prepend(str(tmp_path))
@@ -345,7 +348,7 @@ def test_collector_pauses_overlapping_in_two_threads():
 def test_freeze_imports():
     import gc
 
-    from pronto_jax import cli
+    from pronto_jax.app import cli
 
     try:
         cli.freeze_imports()

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pronto_jax import discretize
+from pronto_jax.core import discretize
 from pronto_jax.missions import build
 from pronto_jax.missions.spec import Mission, Vehicle
 from pronto_jax.vehicles import medusa
@@ -110,7 +110,7 @@ def test_the_limit_is_where_the_rk4_rollout_of_the_fastest_mode_turns():
 
 
 def test_the_multistart_coarse_grid_keeps_a_stable_step():
-    from pronto_jax import examples
+    from pronto_jax.app import examples
     from pronto_jax.missions import multistart as ms
 
     fine = dataclasses.replace(ROUTE, N=400)  # 0.4 s steps; the largest factor leaving 50 steps is 8: 3.2 s

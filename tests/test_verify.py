@@ -13,7 +13,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import pronto_jax as pj
-from pronto_jax import verify
+from pronto_jax.core import verify
 
 # -- a linear plant: double integrator with linear drag (not nilpotent, so RK4 is not exact)
 

@@ -3,7 +3,8 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from pronto_jax import cli, examples, exec_cache, warmup
+from pronto_jax.app import cli, examples, warmup
+from pronto_jax.runtime import exec_cache
 from pronto_jax.missions import build, plan
 from pronto_jax.missions.spec import Obstacle
 

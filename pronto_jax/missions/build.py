@@ -39,10 +39,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import Options, Problem, exec_cache, memory
-from ..current_values import current_at
-from ..vehicles import medusa
-from .spec import Mission, formation_places
+from pronto_jax.core.options import Options
+from pronto_jax.core.problem import Problem
+from pronto_jax.runtime import exec_cache, memory
+from pronto_jax.ocean.values import current_at
+from pronto_jax.vehicles import medusa
+from pronto_jax.missions.spec import Mission, formation_places
 
 NX, NU = medusa.N_STATES, medusa.N_INPUTS
 
@@ -183,7 +185,7 @@ def obstacle_centres(t, p, tracks=()):
     ob = p["obstacles"]
     centres = ob[:, :2] + t * p["obstacle_velocity"] if "obstacle_velocity" in p else ob[:, :2]
     for k, j in enumerate(tracks):
-        from ..ocean import track_position
+        from pronto_jax.ocean.fields import track_position
         centres = centres.at[j].set(track_position(p["tracks"][k], t))
     return centres
 
@@ -191,9 +193,9 @@ def obstacle_centres(t, p, tracks=()):
 def land_constraint(pos, p):
     """``(d_land(p_i) − land_safety) / scale`` per vehicle ``(V,)``: ≥ 0 keeps land_safety off land.
 
-    ``d_land`` is the signed distance to land of the gridded current (:func:`pronto_jax.ocean.land_distance`);
+    ``d_land`` is the signed distance to land of the gridded current (:func:`pronto_jax.ocean.fields.land_distance`);
     ``scale`` (the grid spacing) makes one grid cell of clearance order one, as the hockey stick expects."""
-    from ..ocean import land_distance
+    from pronto_jax.ocean.fields import land_distance
     d = land_distance(pos[:, 0], pos[:, 1], p["current"])
     return (d - p["land_safety"]) / p["land_scale"]
 
@@ -201,7 +203,7 @@ def land_constraint(pos, p):
 def check_memory(mission: Mission, *, batch: int = 1) -> int:
     """Raise ``ValueError`` naming ``N`` if ``batch`` simultaneous solves of ``mission`` (a batched
     T search solves ``batch`` at once) cannot fit in the memory available now
-    (:func:`pronto_jax.memory.check_fits`); returns the estimate (bytes).
+    (:func:`pronto_jax.runtime.memory.check_fits`); returns the estimate (bytes).
 
     Made from the mission's sizes alone, before any array is built or anything compiled.
     """
@@ -256,7 +258,7 @@ def mission_params(mission: Mission, *, objective: Optional[str] = None, goals=N
             p["obstacle_velocity"] = jnp.asarray(vel, dtype=jnp.float64)
             tracks = [o.track for o in mission.obstacles if o.track is not None]
             if tracks:
-                from ..ocean import track_interpolator
+                from pronto_jax.ocean.fields import track_interpolator
                 p["tracks"] = tuple(track_interpolator(tr) for tr in tracks)
     field = mission.current.field
     if field is not None and field.has_land:
@@ -300,13 +302,13 @@ def check_step(mission: Mission, T: float, *, x0=None, goals=None) -> float:
     The Medusa's hull modes (surge, sway and yaw damping, thrust, Munk coupling) decay at
     up to a few 1/s (:func:`pronto_jax.vehicles.medusa.velocity_modes`); one RK4 step of
     ``h`` multiplies a mode ``λ`` by ``R(hλ)``, which exceeds 1 in size once ``h |λ|`` passes
-    about 2.8 (:func:`pronto_jax.discretize.stable_step`).  Beyond that the discrete
+    about 2.8 (:func:`pronto_jax.core.discretize.stable_step`).  Beyond that the discrete
     dynamics, which PRONTO optimises exactly, blow up where the vehicle does not: the
     projected guess diverges at iteration 0 and no plan is found.  The modes are taken
     along the initial guess at this ``T`` (the speeds and propeller rates the plan needs).
     Returns the longest stable step (s); raises ValueError naming ``N``.
     """
-    from .. import discretize
+    from pronto_jax.core import discretize
 
     N = mission.N
     h = T / N

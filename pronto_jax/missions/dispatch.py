@@ -12,8 +12,8 @@ from __future__ import annotations
 
 from typing import Callable, Optional
 
-from . import build, multistart, plan, route, waypoints
-from .spec import Mission
+from pronto_jax.missions import build, multistart, plan, route, waypoints
+from pronto_jax.missions.spec import Mission
 
 
 def solve_mission(mission: Mission, *, strategy: str = "free", batch: int = plan.DEFAULT_BATCH,

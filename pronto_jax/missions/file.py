@@ -26,9 +26,9 @@ from typing import Any, Optional
 
 import numpy as np
 
-from ..currents import Current
-from ..vehicles.medusa import MedusaParams
-from .spec import OBJECTIVES, WAYPOINT_LEGS, WAYPOINT_MODES, Formation, Mission, Obstacle, Tuning, Vehicle, Waypoint, check_number, formation_places
+from pronto_jax.ocean.currents import Current
+from pronto_jax.vehicles.medusa import MedusaParams
+from pronto_jax.missions.spec import (OBJECTIVES, WAYPOINT_LEGS, WAYPOINT_MODES, Formation, Mission, Obstacle, Tuning, Vehicle, Waypoint, check_number, formation_places)
 
 __all__ = ["MissionFileError", "load_mission", "loads_mission", "mission_to_toml", "save_mission",
            "TABLES", "CURRENT_KINDS", "MODELS"]
@@ -340,7 +340,7 @@ def _read_geo(gt):
     """``[geo]``: origin = [lat, lon] (deg), land_safety (m, default 5)."""
     if gt is None:
         return None
-    from ..geo import DEFAULT_LAND_SAFETY, Geo
+    from pronto_jax.ocean.geo import DEFAULT_LAND_SAFETY, Geo
 
     _table(gt, "geo", _GEO_KEYS)
     origin = None
@@ -387,7 +387,7 @@ def _read_track(o, key):
 
 def _read_grid_current(ct, base_dir, geo) -> Current:
     """``[current] kind = "grid"``: a gridded current from a NetCDF or NPZ file."""
-    from .. import ocean
+    from pronto_jax.ocean import fields as ocean
 
     name = _string(_required(ct, "current", "file", 'file = "currents.nc" (NetCDF or NPZ, relative to the '
                                                     'mission file)'), "current.file")

@@ -26,10 +26,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import free, solver
-from ..solution import Status
-from . import build, plan
-from .spec import Mission
+from pronto_jax.core import free, solver
+from pronto_jax.core.solution import Status
+from pronto_jax.missions import build, plan
+from pronto_jax.missions.spec import Mission
 
 TIME_POSITION_TOL_M = 0.25
 TIME_HEADING_TOL_DEG = 5.0
@@ -189,7 +189,7 @@ def weighted_tradeoff(mission: Mission, weights, *, x0=None, goals=None) -> dict
     ``w`` in kJ per second of the mission's energy units (``tuning.energy_weight`` on kW);
     returns ``T`` (s), ``energy_wh``, ``valid`` and ``status`` per weight.
     """
-    from ..solution import STATUS_NAMES
+    from pronto_jax.core.solution import STATUS_NAMES
     w = np.asarray(weights, dtype=float)
     if w.ndim != 1 or w.size < 1 or not np.all(np.isfinite(w) & (w > 0)):
         raise ValueError("weights: expected a 1-D array of time weights > 0")

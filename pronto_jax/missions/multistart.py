@@ -25,7 +25,7 @@ start, then from its coarse plan with the barrier restarted, before a costlier c
 (the message says so).  Minimum time solves every start with its own T free
 (:func:`.mintime.time_problem`): no search over T unless no start gives a valid plan.  On an
 accelerator :func:`_multistart` solves all starts in ONE compiled, ``vmap``-ped call (in chunks
-of ``pronto_jax.batch.CPU_CHUNK`` on a CPU): on a coarse grid of about :data:`COARSE_STEPS`
+of ``pronto_jax.diff.batch.CPU_CHUNK`` on a CPU): on a coarse grid of about :data:`COARSE_STEPS`
 steps, the best :data:`POLISH` candidates of distinct solved classes polished and verified on
 the full grid.  The best *valid* polished plan is the result; every start solved is reported
 (:class:`Candidate`).
@@ -43,13 +43,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..batch import chunk_size
-from ..solution import status_name
-from .. import solver
-from ..solver import coarsen_guess
-from ..vehicles import medusa
-from . import build, plan
-from .spec import Mission, check_number
+from pronto_jax.diff.batch import chunk_size
+from pronto_jax.core.solution import status_name
+from pronto_jax.core import solver
+from pronto_jax.core.solver import coarsen_guess
+from pronto_jax.vehicles import medusa
+from pronto_jax.missions import build, plan
+from pronto_jax.missions.spec import Mission, check_number
 
 #: The coarse grid has at least this many steps (the largest factor of N that leaves them).
 COARSE_STEPS = 50
@@ -309,7 +309,7 @@ def _pick(score, bits, mask, P):
 def _multistart(problem, gx, gu, stbd, mask, *, structure, options, coarse, polish, chunk):
     """Every guess solved on the coarse grid, the best ``polish`` polished and verified; one program."""
     TRACE_COUNT["multistart"] += 1
-    from .. import solve
+    from pronto_jax.core.solver import solve
     V = structure.n_vehicles
     full_check = lambda g: plan._solve_and_check(structure, problem, g, options)  # noqa: E731
     if coarse == 1:
@@ -369,7 +369,7 @@ class _Sweep:
     """
 
     def __init__(self, mission, starts, x0, goals, objective, T=None, T_bounds=None, coarse=None, T0=None):
-        from . import mintime
+        from pronto_jax.missions import mintime
 
         self.mission, self.x0, self.goals, self.objective = mission, x0, goals, objective
         self.decs, all_starts = starts_of(mission, starts, x0=x0, goals=goals)
@@ -849,14 +849,14 @@ def solve_time(mission: Mission, *, starts=None, T_bounds=None, batch: int = 12,
                               objective="time", T_bounds=T_bounds, coarse=_sweep_coarse(coarse))
     res, invalid, notes = sweep()
     if res is None and invalid is None:  # no start converged from the middle of the bounds: once more, lower
-        from .mintime import retry_T
+        from pronto_jax.missions.mintime import retry_T
         T_retry = retry_T(mission, T_bounds)
         res, invalid, notes = sweep(T0=T_retry)
         if res is not None:
             res.message += f" (started again from T = {T_retry:.4g} s: no start converged from the middle of T_bounds)"
     if res is not None:
         lo = (mission.T_bounds if T_bounds is None else T_bounds)[0]
-        from .mintime import BOUND_NOTE
+        from pronto_jax.missions.mintime import BOUND_NOTE
         hi = (mission.T_bounds if T_bounds is None else T_bounds)[1]
         if res.T < lo + BOUND_NOTE * (hi - lo):
             res.message += plan._lower_bound_valid(lo)

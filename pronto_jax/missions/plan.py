@@ -25,12 +25,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import exec_cache, free, solve, solver, verify
-from ..solution import Solution, Status, status_name
-from ..vehicles import medusa
-from ..verify import resimulate
-from . import build
-from .spec import Mission, check_number, formation_places
+from pronto_jax.runtime import exec_cache
+from pronto_jax.core import free, solver, verify
+from pronto_jax.core.solver import solve
+from pronto_jax.core.solution import Solution, Status, status_name
+from pronto_jax.vehicles import medusa
+from pronto_jax.core.verify import resimulate
+from pronto_jax.missions import build
+from pronto_jax.missions.spec import Mission, check_number, formation_places
 
 POSITION_TOL_M = 0.5
 HEADING_TOL_DEG = 10.0
@@ -70,14 +72,14 @@ def _land_clearance(pos, p, structure):
     """min over time and vehicles of d_land(p) − land_safety (m); +inf without land."""
     if not structure.land:
         return jnp.inf
-    from ..ocean import land_distance
+    from pronto_jax.ocean.fields import land_distance
     d = land_distance(pos[..., 0], pos[..., 1], p["current"])
     return jnp.min(d) - (p["land_safety"] - p["plan_margin"])
 
 
 def _outside_grid(pos, p, structure):
     """How far (m) the positions go beyond a gridded current's grid (0 inside, or no grid)."""
-    from ..ocean import grid_current
+    from pronto_jax.ocean.fields import grid_current
     if structure.current_fn is not grid_current:
         return jnp.zeros(())
     uv = p["current"].uv
@@ -204,8 +206,8 @@ class MissionResult:
 
     def export(self, to: str, path=None, **options):
         """Write this plan as a ROS 2 bag, a MAVLink mission, a QGroundControl plan or GPX
-        (:func:`pronto_jax.export.export`: ``to`` and the options are its own)."""
-        from ..export import export
+        (:func:`pronto_jax.missions.export.export`: ``to`` and the options are its own)."""
+        from pronto_jax.missions.export import export
 
         return export(self, to, path, **options)
 
@@ -367,7 +369,7 @@ def _solve_program(problem, guess, *, options):
 
 @functools.partial(jax.jit, static_argnames=("options",))
 def _refine_program(problem, coarse, guess, *, options):
-    """The full-grid solve from a coarse one (:func:`pronto_jax.solver.refine`; from ``guess`` if
+    """The full-grid solve from a coarse one (:func:`pronto_jax.core.solver.refine`; from ``guess`` if
     the coarse one failed): the second of the three programs of a single plan with a
     coarse-to-fine start (:func:`single_program`)."""
     TRACE_COUNT["single"] += 1
@@ -398,13 +400,13 @@ def _batch(problem, Ts, gx, gu, *, structure, options):
 TRACE_COUNT = {"single": 0, "batch": 0}
 
 
-#: This process's compiled programs (:mod:`pronto_jax.exec_cache`'s; tests count them).
+#: This process's compiled programs (:mod:`pronto_jax.runtime.exec_cache`'s; tests count them).
 _EXECUTABLES = exec_cache._MEMORY
 
 
 def _compiled(fn, args, static):
     """An ahead-of-time compiled ``fn`` for these argument shapes: from this process, from the
-    executable cache on disk (:mod:`pronto_jax.exec_cache`: no tracing), or compiled now.
+    executable cache on disk (:mod:`pronto_jax.runtime.exec_cache`: no tracing), or compiled now.
 
     Returns ``(executable, seconds spent getting it now)`` (0 when already in this process),
     so that results can report compile and solve time separately.
@@ -416,7 +418,7 @@ def single_program(mission: Mission, T: float, *, x0=None, goals=None, guess=Non
                    search: bool = False, coarse: Optional[bool] = None):
     """The programs of one plan of ``mission`` at ``T``, each ``(program, args, static)``: the
     solve and the verification, and before them, with a coarse-to-fine start, the coarse solve
-    (the solve is then :func:`pronto_jax.solver.refine` of its solution).  A program after the
+    (the solve is then :func:`pronto_jax.core.solver.refine` of its solution).  A program after the
     first takes ``(problem, the previous program's output)``; its ``args`` hold ``None`` there
     (:func:`prepare_single` fills in the shapes).  What :func:`solve_energy` (``search=False``)
     and each step of a bisection (``search=True``) compile.
@@ -453,7 +455,7 @@ def single_program(mission: Mission, T: float, *, x0=None, goals=None, guess=Non
 
 def coarse_ready(programs) -> bool:
     """Whether a coarse-to-fine plan's first program, the coarse solve, is compiled: in this
-    process or on disk (:func:`pronto_jax.exec_cache.ready`; its full-grid solve compiled with
+    process or on disk (:func:`pronto_jax.runtime.exec_cache.ready`; its full-grid solve compiled with
     it).  Checked before anything is traced, so a plan decides its start from the cache alone."""
     fn, args, static = programs[0]
     return exec_cache.ready(fn, args, static, options=program_options(programs, 0))
@@ -473,7 +475,7 @@ def program_options(programs, i: int) -> dict:
     The verification: :data:`CHECK_CPU_OPTIONS`.  The last solve (the one before the
     verification), which finishes compiling last, alone: its LLVM code generation split
     across the cores (:func:`codegen_parts`; the programs compiled beside it generate theirs
-    in one piece, :func:`pronto_jax.exec_cache.start`), so that the last stretch of the
+    in one piece, :func:`pronto_jax.runtime.exec_cache.start`), so that the last stretch of the
     compile does not leave a core idle (1-1.7 s of one core on the 2-core benchmark machine).
     """
     if jax.default_backend() != "cpu":
@@ -509,7 +511,7 @@ def prepare_single(programs):
 
 def start_single(programs) -> list:
     """Start getting :func:`single_program`'s programs (:func:`prepare_single`): one
-    :class:`pronto_jax.exec_cache.Pending` each, traced in turn while the ones before compile."""
+    :class:`pronto_jax.runtime.exec_cache.Pending` each, traced in turn while the ones before compile."""
     # diffrax (the verification's) imported and primed while the first program compiles alone:
     # its eager operations wait seconds for XLA's compile threads once two programs compile
     prime = verify.diffrax_ready if any(fn is _check_program for fn, _, _ in programs) else None

@@ -36,7 +36,7 @@ leg ``j`` (nominal ``[t_{k_j}, t_{k_{j+1}}]``, ``k_0 = 0``) but in the leg's fir
 where it ramps from ``a_{j−1}`` to ``a_j``, normalised so that ``φ(T) = T``
 (:func:`warp`).  ``a_0 = 1`` is fixed (the normalisation makes the common scale of the
 ``a`` a null direction) and ``log a_1 … log a_{J−1}`` are free parameters of the Newton step
-(:mod:`pronto_jax.free`, ``Problem(free=…)``, bounds :data:`LOG_RATE_BOUNDS`, symmetric
+(:mod:`pronto_jax.core.free`, ``Problem(free=…)``, bounds :data:`LOG_RATE_BOUNDS`, symmetric
 about 0 so that the log barrier of the bounds is smallest at the fixed split and cannot
 make the free optimum costlier than it).  With ``σ`` constant inside each leg but its
 ramp, the ``J − 1`` rates set the ``J`` leg durations (which add up to T) one to one,
@@ -77,13 +77,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import Problem, exec_cache, free, memory, solve
-from ..solution import Status
-from ..verify import resimulate
-from ..vehicles import medusa
-from . import build, plan
-from .spec import Mission, check_number, formation_places
-from .waypoints import leg_goals, leg_heading
+from pronto_jax.core.problem import Problem
+from pronto_jax.runtime import exec_cache, memory
+from pronto_jax.core import free
+from pronto_jax.core.solver import solve
+from pronto_jax.core.solution import Status
+from pronto_jax.core.verify import resimulate
+from pronto_jax.vehicles import medusa
+from pronto_jax.missions import build, plan
+from pronto_jax.missions.spec import Mission, check_number, formation_places
+from pronto_jax.missions.waypoints import leg_goals, leg_heading
 
 NX, NU = build.NX, build.NU
 #: Heading tolerance (deg) at an intermediate way-point that gives a heading.
@@ -414,7 +417,7 @@ def build_route(mission: Mission, T: float, *, objective: Optional[str] = None,
     free_params = {nm: LOG_RATE_BOUNDS for nm in leg_rate_names(st.n_passages)} if st.warp else {}
     terminal = None
     if T_bounds is not None:
-        from .mintime import TIME_HEADING_TOL_DEG, TIME_POSITION_TOL_M
+        from pronto_jax.missions.mintime import TIME_HEADING_TOL_DEG, TIME_POSITION_TOL_M
         lo_T, hi_T = (float(b) for b in T_bounds)
         if not 0 < lo_T < hi_T or not lo_T < float(T) < hi_T:
             raise ValueError(f"T_bounds: expected 0 < lo < T = {float(T):g} < hi, got {T_bounds!r}")
@@ -801,7 +804,7 @@ def route_time_options(mission: Mission):
     schedule and tolerances) with the mission's own regulator input weight ``R_r``.  Its tighter
     ``R_r = 3e-4`` made the projection of Example 4's guess diverge at once; with the mission's
     1e-2 the solve converges in 75 iterations."""
-    from .mintime import time_options
+    from pronto_jax.missions.mintime import time_options
 
     return time_options(mission).replace(R_r=build.options(mission).R_r)
 
@@ -817,7 +820,7 @@ def solve_route_free_time(mission: Mission, *, T_bounds=None) -> plan.MissionRes
     out = _run_one(mission, T0, "time", search=False, clock=clock, smooth=True, T_bounds=(lo, hi))
     T_star = T0 * math.exp(float(out[0].theta[TIME_SCALE]))
     res = _result(mission, "time", T_star, out, (clock["compile"], clock["solve"]), solves=1)
-    from .mintime import BOUND_NOTE
+    from pronto_jax.missions.mintime import BOUND_NOTE
     if T_star < lo + BOUND_NOTE * (hi - lo):
         res.message += plan._lower_bound_valid(lo)
     return res

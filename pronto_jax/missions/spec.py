@@ -14,9 +14,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..currents import Current
-from ..geo import DEFAULT_LAND_SAFETY, Geo
-from ..vehicles.medusa import MedusaParams
+from pronto_jax.ocean.currents import Current
+from pronto_jax.ocean.geo import DEFAULT_LAND_SAFETY, Geo
+from pronto_jax.vehicles.medusa import MedusaParams
 
 OBJECTIVES = ("energy", "time")
 #: How a way-point mission is flown: "route" (one problem over the whole route, each way-point
@@ -127,7 +127,7 @@ class Obstacle:
     increasing, at least 2 points): a C² cubic spline through the points (not-a-knot ends), held
     to its end velocity before the first and after the last time; ``center`` may then be None
     (it is set to the track's position at t = 0).
-    ``appear_at`` (s, or None): in the truth of a re-planned mission (:mod:`pronto_jax.replan`)
+    ``appear_at`` (s, or None): in the truth of a re-planned mission (:mod:`pronto_jax.app.replan`)
     the obstacle is there, and the planner learns of it, from that mission time on; a plain
     solve ignores it (the obstacle is there all along).
     """
@@ -174,7 +174,7 @@ class Obstacle:
         t = np.asarray(t, dtype=float)
         if self.track is None:
             return np.asarray(self.center) + t[..., None] * np.asarray(self.velocity)
-        from ..ocean import track_position_numpy
+        from pronto_jax.ocean.fields import track_position_numpy
 
         return track_position_numpy(np.asarray(self.track, dtype=float), t)
 
@@ -319,7 +319,7 @@ class Mission:
 
     objective: "energy" (minimum energy at the final time ``T``) or "time"
     (the smallest valid ``T`` in ``T_bounds``); ``N`` grid steps (per leg for
-    way-point missions); ``current`` a :class:`pronto_jax.currents.Current`;
+    way-point missions); ``current`` a :class:`pronto_jax.ocean.currents.Current`;
     ``vehicle_distance`` the minimum separation D_v between any two vehicles
     (thesis eq. 31), None for no collision constraints.  ``waypoint_mode`` (one of
     :data:`WAYPOINT_MODES`): how way-points are flown; in a "route" ``T``, ``T_bounds``
@@ -365,7 +365,7 @@ class Mission:
         if self.objective == "time" and self.T_bounds is None:
             raise ValueError("T_bounds: a time mission needs T_bounds = [lo, hi] (s)")
         if not isinstance(self.current, Current):
-            raise ValueError(f"current: expected a pronto_jax.currents.Current, got {type(self.current).__name__}")
+            raise ValueError(f"current: expected a pronto_jax.ocean.currents.Current, got {type(self.current).__name__}")
         obstacles = _items("obstacles", self.obstacles, "Obstacle objects")
         if not all(isinstance(o, Obstacle) for o in obstacles):
             raise ValueError("obstacles: expected Obstacle objects")
@@ -410,7 +410,7 @@ class Mission:
     def _check_ocean(self):
         """Geographic frame, gridded current (grid, time span, land) and moving obstacles."""
         if self.geo is not None and not isinstance(self.geo, Geo):
-            raise ValueError(f"geo: expected a pronto_jax.geo.Geo, got {type(self.geo).__name__}")
+            raise ValueError(f"geo: expected a pronto_jax.ocean.geo.Geo, got {type(self.geo).__name__}")
         moving = [j for j, o in enumerate(self.obstacles) if o.moving]
         field = self.current.field
         if self.waypoints and (moving or (field is not None and not field.steady)):

@@ -13,8 +13,8 @@ import dataclasses
 
 import numpy as np
 
-from . import build, plan
-from .spec import Mission, formation_places
+from pronto_jax.missions import build, plan
+from pronto_jax.missions.spec import Mission, formation_places
 
 
 def leg_heading(mission: Mission, waypoint) -> float:

@@ -1,12 +1,6 @@
 """Vehicle models. ``medusa``: the Medusa-class marine vehicle."""
 
-from . import medusa
-from .medusa import (
-    INPUT,
-    STATE,
-    MedusaParams,
-    make_dynamics,
-    make_params,
-)
+from pronto_jax.vehicles import medusa
+from pronto_jax.vehicles.medusa import INPUT, STATE, MedusaParams, make_dynamics, make_params
 
 __all__ = ["medusa", "MedusaParams", "make_dynamics", "make_params", "STATE", "INPUT"]

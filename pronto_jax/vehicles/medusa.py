@@ -22,7 +22,7 @@ in J_0 = v_a / (n D), multiplied out so there is no division by n), tau_u = T_ps
 tau_r = l (T_ps - T_sb): the port thruster sits at body y = -l, so a faster port propeller
 yaws the vehicle to starboard (psi increasing).
 
-The physics formula is written once against an ``Ops`` namespace (pronto_jax.currents): the
+The physics formula is written once against an ``Ops`` namespace (pronto_jax.ocean.currents): the
 jax.numpy default serves the solver, ``casadi_ops()`` serves the CasADi / IPOPT peer
 (``dynamics_casadi``, ``power_casadi``).
 """
@@ -38,8 +38,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import currents as _currents
-from ..currents import Ops, casadi_ops, jnp_ops
+from pronto_jax.ocean import currents as _currents
+from pronto_jax.ocean.currents import Ops, casadi_ops, jnp_ops
 
 __all__ = [
     "STATE",
@@ -302,7 +302,7 @@ def velocity_modes(x, u, params: MedusaParams) -> np.ndarray:
     The velocity equations do not involve the position, the heading or the current, and
     ẋ, ẏ, ψ̇ do not feed back into them, so these, with the current's gradient (slow), are the
     whole spectrum of the linearised dynamics.  Exact derivatives on the host by complex steps
-    (numpy, no JAX compile): used to choose a stable grid step (:func:`pronto_jax.discretize.stable_step`).
+    (numpy, no JAX compile): used to choose a stable grid step (:func:`pronto_jax.core.discretize.stable_step`).
     """
     x = np.atleast_2d(np.asarray(x, dtype=float))
     u = np.atleast_2d(np.asarray(u, dtype=float))

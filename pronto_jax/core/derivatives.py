@@ -28,10 +28,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import discretize, free
-from .barrier import barrier, hockey_stick
-from .linalg import tmv
-from .problem import Problem, traced_once
+from pronto_jax.core import discretize, free
+from pronto_jax.core.barrier import barrier, hockey_stick
+from pronto_jax.core.linalg import tmv
+from pronto_jax.core.problem import Problem, traced_once
 
 
 class Discretization(NamedTuple):

@@ -7,7 +7,7 @@ from typing import Any, Optional
 
 import numpy as np
 
-from . import discretize
+from pronto_jax.core import discretize
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,7 +140,7 @@ class Options:
 
     def schedules(self, has_constraints: bool):
         """Barrier ``(eps (S,), delta (S,))`` for each continuation stage."""
-        from .barrier import schedule
+        from pronto_jax.core.barrier import schedule
 
         stages = self.barrier_stages if has_constraints else 1
         return (schedule(self.eps_start, self.eps_end, stages),

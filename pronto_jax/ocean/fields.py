@@ -23,7 +23,7 @@ Files (:func:`load_field`):
   ``uo``/``vo`` (Copernicus Marine: eastward and northward sea water velocity) by default, else
   ``water_u``/``water_v`` (HYCOM), or any pair named by the caller; dimensions time, optional
   depth (the level nearest the requested depth, surface by default), latitude, longitude
-  (degrees; mapped to the local frame by :meth:`pronto_jax.geo.Geo.grid_axes`).  Time units come
+  (degrees; mapped to the local frame by :meth:`pronto_jax.ocean.geo.Geo.grid_axes`).  Time units come
   from the file (xarray decodes them); ``time_origin`` (an ISO date-time) is the mission's
   t = 0, by default the file's first time.  The eastward component is the local y component,
   the northward one the local x component.
@@ -229,7 +229,7 @@ class OceanField:
         return self._params
 
     def current(self):
-        """The :class:`pronto_jax.currents.Current` of this field (kind ``"grid"``)."""
+        """The :class:`pronto_jax.ocean.currents.Current` of this field (kind ``"grid"``)."""
         return _currents.Current("grid", grid_current, self.params())
 
     def inside(self, x, y) -> bool:
@@ -340,7 +340,7 @@ def load_field(path, *, u: Optional[str] = None, v: Optional[str] = None, depth:
     ``u``, ``v``: the variable names (default ``uo``/``vo``, else ``water_u``/``water_v``);
     ``depth`` (m, positive down): the nearest level, default the surface (nearest 0);
     ``time_origin``: ISO date-time of the mission's t = 0 (default the first time);
-    ``geo``: a :class:`pronto_jax.geo.Geo` with an origin, needed for latitude-longitude grids.
+    ``geo``: a :class:`pronto_jax.ocean.geo.Geo` with an origin, needed for latitude-longitude grids.
     Raises :class:`FieldFileError` naming the file and the problem.
     """
     path = os.fspath(path)
@@ -462,6 +462,6 @@ def _read_dataset(ds, path, u, v, depth, time_origin, geo):
         raise FieldFileError(path, str(err)) from None
 
 
-from . import currents as _currents  # noqa: E402  (ocean builds on currents, never the reverse)
+from pronto_jax.ocean import currents as _currents  # noqa: E402  (ocean builds on currents, never the reverse)
 
 _currents.GRID_CASADI["grid"] = grid_current_casadi

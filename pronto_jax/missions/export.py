@@ -46,7 +46,7 @@ The last three need latitude and longitude: the mission's ``[geo] origin``; with
 are refused with a ValueError naming ``[geo]`` (exit code 2 on the command line).
 
 **Frames.**  The plan's local frame is x north, y east, heading ψ from north towards east
-(:mod:`pronto_jax.geo`; NED without the down axis), and the body frame is x forward, y to
+(:mod:`pronto_jax.ocean.geo`; NED without the down axis), and the body frame is x forward, y to
 starboard (u_r, v_r, r: surge, sway, yaw rate, clockwise seen from above).  ROS (REP 103,
 REP 105) takes ENU and a forward-left-up body, so the bag holds
 
@@ -84,7 +84,7 @@ from typing import Optional
 
 import numpy as np
 
-from .io import atomic_path, write_json
+from pronto_jax.runtime.io import atomic_path, write_json
 
 __all__ = ["FORMATS", "NEEDS_GEO", "Plan", "load_plan", "sample_waypoints", "cross_track_distance",
            "leg_speeds", "export", "default_path", "parse_start_time", "write_ros2_bag", "write_mavlink",
@@ -147,7 +147,7 @@ class Plan:
             raise ValueError(f"names: expected {x.shape[0]} vehicle names, got {len(names)}")
         origin = None
         if self.origin is not None:
-            from .geo import Geo
+            from pronto_jax.ocean.geo import Geo
 
             origin = Geo(origin=tuple(self.origin)).origin  # checked there
         for k, v in dict(t=t, x=x, u=u, names=names, origin=origin).items():
@@ -170,7 +170,7 @@ class Plan:
 
     def latlon(self, i):
         """Vehicle ``i``'s latitude and longitude (degrees) at the grid times."""
-        from .geo import Geo
+        from pronto_jax.ocean.geo import Geo
 
         return Geo(origin=self.origin).to_latlon(self.x[i, :, 0], self.x[i, :, 1])
 

@@ -74,15 +74,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import discretize
-from .missions import build, dispatch, multistart
-from .missions.plan import HEADING_TOL_DEG, POSITION_TOL_M
-from .missions.spec import Mission, check_number
-from .problem import Problem
-from .solution import STATUS_NAMES, Status
-from .solver import solve
-from .vehicles import medusa
-from .verify import _law
+from pronto_jax.core import discretize
+from pronto_jax.missions import build, dispatch, multistart
+from pronto_jax.missions.plan import HEADING_TOL_DEG, POSITION_TOL_M
+from pronto_jax.missions.spec import Mission, check_number
+from pronto_jax.core.problem import Problem
+from pronto_jax.core.solution import STATUS_NAMES, Status
+from pronto_jax.core.solver import solve
+from pronto_jax.vehicles import medusa
+from pronto_jax.core.verify import _law
 
 DEFAULT_PERIOD = 0.5
 DEFAULT_HORIZON = 100

@@ -31,8 +31,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
-from .io import atomic_path
-from .vehicles import medusa
+from pronto_jax.runtime.io import atomic_path
+from pronto_jax.vehicles import medusa
 
 #: Hull outline in the body frame (m): a pointed hull 1 m long, 0.3 m wide, bow at +x.
 HULL = np.array([[0.5, 0.0], [0.25, 0.15], [-0.5, 0.15], [-0.5, -0.15], [0.25, -0.15]])
@@ -93,7 +93,7 @@ def _current_field(ax, current, bounds, n=(17, 11), t=0.0):
         return None
     if current.kind == "grid":
         return grid_field(ax, current, bounds, t=t)
-    from .current_values import current_at
+    from pronto_jax.ocean.values import current_at
 
     X, Y = np.meshgrid(np.linspace(bounds[0], bounds[1], n[0]), np.linspace(bounds[2], bounds[3], n[1]))
     v = current_at(current, X.ravel(), Y.ravel(), np.full(X.size, float(t)))
@@ -108,7 +108,7 @@ def _current_field(ax, current, bounds, n=(17, 11), t=0.0):
 def _grid_sampler():
     import jax
 
-    from .ocean import grid_current, land_distance
+    from pronto_jax.ocean.fields import grid_current, land_distance
 
     return jax.jit(lambda X, Y, t, p: (*grid_current(X, Y, t, p), land_distance(X, Y, p)))
 
@@ -380,7 +380,7 @@ def vehicle_distances(result, ax=None):
 def formation_errors(result):
     """``(followers, e)``: follower indices and their distance ``e (F, N+1)`` (m) from their
     formation places ``p_w,i`` (thesis eq. 37, :func:`pronto_jax.missions.spec.formation_places`)."""
-    from .missions.spec import formation_places
+    from pronto_jax.missions.spec import formation_places
 
     f = result.mission.formation
     if f is None:
@@ -492,9 +492,9 @@ def animate(result, path, fps: int = 10, *, frames: int = 60, dpi: int = 80, hul
     return os.fspath(path)
 
 
-# -- re-planning (pronto_jax.replan) -----------------------------------------------------------
+# -- re-planning (pronto_jax.app.replan) -----------------------------------------------------------
 def replan_paths(result, ax=None, *, replans: bool = True, open_loop: bool = True, title: Optional[str] = None):
-    """A :class:`pronto_jax.replan.ReplanResult` in the horizontal plane (x across, y up, m).
+    """A :class:`pronto_jax.app.replan.ReplanResult` in the horizontal plane (x across, y up, m).
 
     Per vehicle: the first plan (dashed, ``gid="first_plan"``), every later plan (thin and
     faint, ``gid="replan"``), the executed path in the truth (solid, ``gid="executed"``) and

@@ -9,8 +9,8 @@ from __future__ import annotations
 import functools
 import math
 
-from .currents import Current
-from .missions.spec import Formation, Mission, Obstacle, Vehicle, Waypoint
+from pronto_jax.ocean.currents import Current
+from pronto_jax.missions.spec import Formation, Mission, Obstacle, Vehicle, Waypoint
 
 PI = math.pi
 #: Ratio of the thesis's Example 3 energy and time horizons (65.5 s / 56 s).
@@ -64,7 +64,7 @@ def example3(objective: str = "time", T: float | None = None, N: int = 400) -> M
 def example3_minimum_time(N: int = 400) -> float:
     """Minimum time of Example 3 (s), computed once per process (the bisection search's smallest
     valid T, the definition the energy scenario's horizon has used)."""
-    from .missions.plan import solve_time
+    from pronto_jax.missions.plan import solve_time
     res = solve_time(example3("time", N=N), strategy="bisect")
     if not res.valid:
         raise RuntimeError(f"example3: the minimum-time search found no valid plan ({res.message})")

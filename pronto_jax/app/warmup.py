@@ -2,7 +2,7 @@
 
 A mission's first solve in a fresh process compiles its program: 10-20 s on a 2-core CPU,
 against 0.1-0.3 s of solving.  The compiled program is kept on disk
-(:mod:`pronto_jax.exec_cache`, inside ``PRONTO_JAX_CACHE``), so only the first mission of
+(:mod:`pronto_jax.runtime.exec_cache`, inside ``PRONTO_JAX_CACHE``), so only the first mission of
 each *shape* pays.  The shape is the number of vehicles, the obstacle bucket (0, 1, 4,
 8, 16, 32: :func:`pronto_jax.missions.build.obstacle_bucket`), whether vehicles keep apart,
 a formation leader, the current's kind, the grid ``N``, the objective's solver options
@@ -34,7 +34,7 @@ class Program(NamedTuple):
 
 
 def _current(kind: str):
-    from .currents import Current
+    from pronto_jax.ocean.currents import Current
 
     return {"none": Current.none, "uniform": lambda: Current.uniform(0.1, 0.0),
             "shear_tanh": lambda: Current.shear_tanh(-0.8)}[kind]()
@@ -56,7 +56,7 @@ def mission_of(n_vehicles: int, n_obstacles: int, *, N: int, current: str = "non
     40 m, keeping 3 m apart, obstacles far from their paths (only their number matters)."""
     import math
 
-    from .missions.spec import Mission, Obstacle, Vehicle
+    from pronto_jax.missions.spec import Mission, Obstacle, Vehicle
 
     vehicles = tuple(Vehicle((40.0, 10.0 * i, math.pi), (0.0, 10.0 * i, math.pi)) for i in range(n_vehicles))
     obstacles = tuple(Obstacle((20.0 + 3.0 * k, -50.0), 1.0, 0.5) for k in range(n_obstacles))
@@ -79,7 +79,7 @@ def programs(vehicles: Iterable[int] = (1, 2, 3), obstacles: Iterable[int] = (0,
     Raises ``ValueError`` naming the argument for bad input, or for a grid too large for
     this machine's memory.
     """
-    from .missions import build, mintime, plan
+    from pronto_jax.missions import build, mintime, plan
 
     vehicles = _positive_ints("vehicles", list(vehicles), low=1)
     obstacles = _positive_ints("obstacles", list(obstacles), low=0)
@@ -121,11 +121,11 @@ def programs(vehicles: Iterable[int] = (1, 2, 3), obstacles: Iterable[int] = (0,
 def warm(progs, progress: Optional[Callable] = None) -> dict:
     """Compile (or find already compiled) every program; ``progress(k, n, program, seconds)``
     after each.  Returns counts and seconds: ``compiled``, ``cached``, ``seconds``."""
-    from . import exec_cache
+    from pronto_jax.runtime import exec_cache
 
     counts = dict(compiled=0, cached=0, seconds=0.0, folder=exec_cache.cache_dir())
     t0 = time.perf_counter()
-    from .missions import plan
+    from pronto_jax.missions import plan
 
     for k, p in enumerate(progs):
         before = exec_cache.STATS["compiled"]

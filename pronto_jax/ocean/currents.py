@@ -123,7 +123,7 @@ def _as_floats(tree):
     return jax.tree.map(lambda a: jnp.asarray(a).tolist(), tree)
 
 
-#: CasADi evaluators of gridded currents, registered by :mod:`pronto_jax.ocean` on import.
+#: CasADi evaluators of gridded currents, registered by :mod:`pronto_jax.ocean.fields` on import.
 GRID_CASADI = {}
 
 
@@ -131,9 +131,9 @@ def current_casadi(kind: str, x, y, t, cparams):
     """Evaluate a built-in field on CasADi symbols (or numbers): returns (vx, vy).
 
     kind: "none", "uniform" or "shear_tanh"; cparams as for the jax version.  Kind "grid"
-    (a gridded current, :mod:`pronto_jax.ocean`) is evaluated by CasADi B-spline interpolants.
+    (a gridded current, :mod:`pronto_jax.ocean.fields`) is evaluated by CasADi B-spline interpolants.
     """
-    if kind == "grid":  # pronto_jax.ocean builds on this module and registers its evaluator here
+    if kind == "grid":  # pronto_jax.ocean.fields builds on this module and registers its evaluator here
         return GRID_CASADI["grid"](x, y, t, cparams)
     if kind not in BUILTIN_KINDS:
         raise ValueError(

@@ -1,16 +1,16 @@
 """Implicit differentiation of a solve with free parameters θ (``Problem.free``).
 
-The optimum ``(x*, u*, θ*)`` of the free problem (:mod:`pronto_jax.free`) depends on
+The optimum ``(x*, u*, θ*)`` of the free problem (:mod:`pronto_jax.core.free`) depends on
 the rest of the problem's data φ (``x0``, the other ``params``; ``T`` and the free
 ``params`` entries are only initial guesses there and carry no derivative).  The
-KKT system of :mod:`pronto_jax.sensitivity` gains the θ row: differentiating the
+KKT system of :mod:`pronto_jax.diff.sensitivity` gains the θ row: differentiating the
 optimality conditions in a direction dφ gives ``(z, v, δθ)`` as the solution of the
-augmented LQ (:func:`pronto_jax.free.augmented_lq`) with the Newton weights at the
+augmented LQ (:func:`pronto_jax.core.free.augmented_lq`) with the Newton weights at the
 optimum (the regulator's closed-loop costate as the dynamics multiplier), the mixed derivatives
 ``∂_φ∇_{(x,u,θ)}ℒ·dφ`` as linear terms, the affine dynamics ``∂_φF·dφ``, ``z_0 = dx0``
 and δθ free (its Schur complement at k = 0).  Reverse mode solves the same LQ
 with the output cotangents as linear terms and contracts, as
-:mod:`pronto_jax.sensitivity` does, with the x-part of its costate (the θ rows
+:mod:`pronto_jax.diff.sensitivity` does, with the x-part of its costate (the θ rows
 ``θ_{k+1} = θ_k`` and the free θ_0 do not depend on φ).  ``dJ*/dφ = ∂_φℒ``
 (envelope theorem).
 
@@ -26,13 +26,12 @@ from typing import NamedTuple, Optional
 import jax
 import jax.numpy as jnp
 
-from . import derivatives, free
-from .derivatives import discretization
-from .regulator import regulator_and_costate
-from .sensitivity import (_cot, _lagrangian, _problem_cotangent, _replace_solution, _split, _tangent_floats,
-                          _valid_factor, _weights, _zero_cotangent)
-from . import sensitivity
-from .solver import solve
+from pronto_jax.core import derivatives, free
+from pronto_jax.core.derivatives import discretization
+from pronto_jax.core.regulator import regulator_and_costate
+from pronto_jax.diff.sensitivity import (_cot, _lagrangian, _problem_cotangent, _replace_solution, _split, _tangent_floats, _valid_factor, _weights, _zero_cotangent)
+from pronto_jax.diff import sensitivity
+from pronto_jax.core.solver import solve
 
 
 def _w(st, sol):
@@ -160,7 +159,7 @@ def solution_jvp(problem, solution, dproblem, *, options=None, strict=True):
 
     Returns a dict with ``theta`` ``{name: dθ}``, ``x``, ``u``, ``cost``, ``raw_cost``, ``t``.
     """
-    from .sensitivity import _static_for
+    from pronto_jax.diff.sensitivity import _static_for
     st = _static_for(problem, (solution.x, solution.u), options, strict, False)
     dfl = _tangent_floats(problem, dproblem)
     th = _theta_vec(problem, solution.theta)

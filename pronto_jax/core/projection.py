@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import jax
 
-from .linalg import mv
+from pronto_jax.core.linalg import mv
 
 
 def project(step_map, x0, alpha, mu, K, t):

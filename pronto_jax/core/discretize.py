@@ -24,7 +24,7 @@ import numpy as np
 
 # diffrax is imported where it is used (a tableau other than RK4's, the RK4 solver class,
 # a user's diffrax solver): about 1 s of a fresh process's start that a plan loaded from the
-# executable cache (pronto_jax.exec_cache) never needs.
+# executable cache (pronto_jax.runtime.exec_cache) never needs.
 
 
 @functools.lru_cache(maxsize=None)
@@ -293,7 +293,7 @@ def rk_linearize(f, x, u, t, h, params, tab: Tableau, blocks=None):
     O(V) work instead of O(V²)–O(V³) for V stacked vehicles.  Only ``A``, ``B`` are
     made dense.  Exact only if ``f`` really is separable as declared: a wrong
     declaration silently drops the cross terms (see
-    :func:`pronto_jax.problem.check_separable`).
+    :func:`pronto_jax.core.problem.check_separable`).
     """
     n, m = x.shape[0], u.shape[0]
     s = len(tab.b)

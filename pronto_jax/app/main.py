@@ -14,10 +14,10 @@ import time
 
 
 def run(out: str) -> int:
-    from . import examples
-    from .cli import freeze_imports, full_summary, import_in_background, write_trajectory_csv
-    from .io import write_json
-    from .missions import solve_mission
+    from pronto_jax.app import examples
+    from pronto_jax.app.cli import freeze_imports, full_summary, import_in_background, write_trajectory_csv
+    from pronto_jax.runtime.io import write_json
+    from pronto_jax.missions import solve_mission
 
     freeze_imports()  # a process of its own, that plans once
 
@@ -27,11 +27,11 @@ def run(out: str) -> int:
     print(f"  (40, 0, pi) -> (0, 0, pi), minimum energy at T = {mission.T:g} s, N = {mission.N} steps")
     print("  compiling and solving (7-15 s the first time on a 2-core CPU; the cache on disk makes repeats fast) ...", flush=True)
     t0 = time.perf_counter()
-    plotting = import_in_background("pronto_jax.plot")
+    plotting = import_in_background("pronto_jax.app.plot")
     res = solve_mission(mission)
     wall = time.perf_counter() - t0
     plotting.join()
-    from . import plot
+    from pronto_jax.app import plot
     print(f"  {res.status} in {res.iterations} iterations (compile {res.compile_seconds:.1f} s, "
           f"solve {res.solve_seconds:.2f} s, {wall:.1f} s in all)")
     print(f"  energy {res.total_energy_wh:.4f} Wh, terminal position error {res.terminal_position_error:.3g} m, "
@@ -49,7 +49,7 @@ def run(out: str) -> int:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pronto_jax.main", description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m pronto_jax.app.main", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="out", help="output directory (default: out)")
     args = ap.parse_args(argv)

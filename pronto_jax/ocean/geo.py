@@ -15,7 +15,7 @@ of an origin at 45°, 4 m at 5 km × 5 km, against forecast grids of 1/12° (~9 
 Missions of a Medusa (tens of metres to a few km) stay well inside that.
 
 :class:`Geo` also holds ``land_safety``, the distance (m) the plan keeps off land (cells where
-a gridded current is missing; :mod:`pronto_jax.ocean`).
+a gridded current is missing; :mod:`pronto_jax.ocean.fields`).
 """
 from __future__ import annotations
 

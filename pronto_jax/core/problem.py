@@ -7,7 +7,7 @@
                x_0 = x0
 
 ``free`` names data that are decision variables too (the final time ``T``, scalar
-entries of ``params``), each within bounds (see :mod:`pronto_jax.free`).
+entries of ``params``), each within bounds (see :mod:`pronto_jax.core.free`).
 
 The functions and the grid size ``N`` define the *shape* of the problem (they
 are static under ``jit``); ``x0``, ``T`` and ``params`` are *data* (pytree
@@ -23,7 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import discretize, memory
+from pronto_jax.core import discretize
+from pronto_jax.runtime import memory
 
 
 def _is_concrete(a) -> bool:
@@ -149,7 +150,7 @@ class Problem:
             the terminal cost as ``ε Σ_j β_δ(g_j)`` at the solver's barrier ``ε, δ``
             (e.g. ``r² − ‖p − p_goal‖²`` normalised: arrive within ``r`` of a goal).
         free: optional ``{name: (lo, hi)}``: free static parameters, solved for with
-            the trajectory in the same Newton iterations (:mod:`pronto_jax.free`):
+            the trajectory in the same Newton iterations (:mod:`pronto_jax.core.free`):
             ``"T"`` (the final time: minimum time with a running cost of 1) or a key
             of a dict ``params`` holding a scalar.  Their values in the problem are
             the initial guess (moved inside the bounds); the bounds enter the cost as
@@ -158,7 +159,7 @@ class Problem:
 
     All checks that can be made on concrete data are made here and raise
     ``ValueError`` naming the argument; with ``n_inputs`` given, so is a grid too
-    large for the memory available (:meth:`check_memory`, :mod:`pronto_jax.memory`).
+    large for the memory available (:meth:`check_memory`, :mod:`pronto_jax.runtime.memory`).
     """
 
     def __init__(
@@ -224,7 +225,7 @@ class Problem:
         self.hockey_stick = hockey_stick if isinstance(hockey_stick, bool) else tuple(bool(b) for b in hockey_stick)
         self.separable = _check_separable_arg(separable, self.n_states, n_inputs)
         self.terminal_constraints = terminal_constraints
-        from .free import check_free  # (free imports descent, which imports nothing of ours)
+        from pronto_jax.core.free import check_free  # (free imports descent, which imports nothing of ours)
         self.free = check_free(free, self.params)
         if self.free is not None:
             for name, lo, hi in self.free:
@@ -290,7 +291,7 @@ class Problem:
 
     def check_memory(self, n_inputs: Optional[int] = None, *, integrator="rk4", batch: int = 1) -> int:
         """Raise ``ValueError`` naming ``N`` if ``batch`` solves of this problem cannot fit in the
-        memory available now (:func:`pronto_jax.memory.check_fits`); returns the estimate (bytes).
+        memory available now (:func:`pronto_jax.runtime.memory.check_fits`); returns the estimate (bytes).
 
         ``n_inputs`` defaults to the problem's; ``integrator`` as in :class:`Options`.  The
         constructor makes this check (with RK4) when ``n_inputs`` is given.

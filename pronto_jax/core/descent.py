@@ -32,7 +32,7 @@ from typing import NamedTuple, Optional
 import jax
 import jax.numpy as jnp
 
-from .linalg import cho_solve, cholesky, mm, mv, sym, tmm, tmv
+from pronto_jax.core.linalg import cho_solve, cholesky, mm, mv, sym, tmm, tmv
 
 
 class Direction(NamedTuple):
@@ -64,7 +64,7 @@ class LQBackward(NamedTuple):
 def lq_backward(A, B, Q, S, R, gx, gu, gN, PN, c=None, *, costate: bool = False) -> LQBackward:
     """The backward sweep of :func:`lq_solve` (its arguments): the gains and the value at stage 0,
     with ``costate`` (static) every stage's ``P_k``, ``r_k`` too.  The free-parameter LQ
-    (:func:`pronto_jax.free.augmented_lq`) runs it on the augmented state ``(z, δθ)`` and takes
+    (:func:`pronto_jax.core.free.augmented_lq`) runs it on the augmented state ``(z, δθ)`` and takes
     its ``δθ`` from ``P_0``, ``r_0`` before the forward sweep."""
     affine = c is not None
 

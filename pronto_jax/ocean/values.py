@@ -1,6 +1,6 @@
 """Current velocities at many points, in numpy where the field allows it.
 
-The built-in fields (:data:`pronto_jax.currents.BUILTIN_KINDS`) are written against an
+The built-in fields (:data:`pronto_jax.ocean.currents.BUILTIN_KINDS`) are written against an
 operations namespace, so they evaluate on numpy arrays directly: the guess curve of a
 mission and the arrows of its map need no JAX dispatch (each eager JAX operation compiles a
 small program in a fresh process).  Other fields are evaluated with JAX.
@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import currents
+from pronto_jax.ocean import currents
 
 _NUMPY_OPS = currents.Ops(sin=np.sin, cos=np.cos, tanh=np.tanh, sqrt=np.sqrt, stack=np.stack)
 

@@ -32,10 +32,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .options import Options
-from .problem import Problem
-from .solution import Solution
-from .solver import solve
+from pronto_jax.core.options import Options
+from pronto_jax.core.problem import Problem
+from pronto_jax.core.solution import Solution
+from pronto_jax.core.solver import solve
 
 __all__ = ["stack_problems", "stack_guesses", "solve_batch", "batch_size", "pad_batch", "chunk_size", "AXIS",
            "CPU_CHUNK"]
@@ -134,7 +134,7 @@ def _hashable_options(options: Options) -> Options:
 
 def _solve_one(problem, guess, options, differentiable):
     if differentiable:
-        from .sensitivity import solve_differentiable
+        from pronto_jax.diff.sensitivity import solve_differentiable
         return solve_differentiable(problem, guess, options=options)
     return solve(problem, guess, options=options)
 
@@ -204,7 +204,7 @@ def solve_batch(problems, guesses=None, *, options: Optional[Options] = None, de
         options: one :class:`Options` for the whole batch.
         devices: the devices to split over (default ``jax.devices()``: every device
             of every process).  The batch is padded to a multiple of their number.
-        differentiable: solve with :func:`pronto_jax.sensitivity.solve_differentiable`
+        differentiable: solve with :func:`pronto_jax.diff.sensitivity.solve_differentiable`
             (implicit gradients through the batch).
         chunk: how many members each device solves together (one ``vmap``); the
             chunks of a device run one after another (``jax.lax.map``) in the same

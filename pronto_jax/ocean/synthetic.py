@@ -22,7 +22,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .geo import Geo
+from pronto_jax.ocean.geo import Geo
 
 __all__ = ["write_cf_netcdf", "double_gyre", "tidal_channel", "KINDS", "make_ocean"]
 
@@ -42,7 +42,7 @@ def write_cf_netcdf(path, fn: Callable, *, origin=ORIGIN, x_range=(-100.0, 300.0
     """
     import xarray as xr
 
-    from .io import atomic_path
+    from pronto_jax.runtime.io import atomic_path
 
     geo = Geo(origin)
     nlat, nlon = shape
@@ -75,7 +75,7 @@ def write_cf_netcdf(path, fn: Callable, *, origin=ORIGIN, x_range=(-100.0, 300.0
                 "depth": ("depth", [0.494], {"standard_name": "depth", "units": "m", "positive": "down"}),
                 "latitude": ("latitude", lat_axis, {"standard_name": "latitude", "units": "degrees_north"}),
                 "longitude": ("longitude", lon_axis, {"standard_name": "longitude", "units": "degrees_east"})},
-        attrs={"Conventions": "CF-1.8", "title": title, "source": "pronto_jax.synthetic",
+        attrs={"Conventions": "CF-1.8", "title": title, "source": "pronto_jax.ocean.synthetic",
                "origin_lat_lon": f"{lat0} {lon0}"})
     enc = {"time": {"units": f"hours since {str(t0)[:19].replace('T', ' ')}", "calendar": "standard",
                     "dtype": "float64"},

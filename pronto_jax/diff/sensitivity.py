@@ -71,15 +71,15 @@ import jax.numpy as jnp
 import numpy as np
 from jax.custom_derivatives import CustomVJPPrimal, SymbolicZero
 
-from . import derivatives, discretize
-from .descent import LQSolution, lq_solve
-from .linalg import sym
-from .options import Options
-from .problem import Problem, _as_data
-from .regulator import regulator
-from .solution import Solution, Status
-from .derivatives import discretization
-from .solver import solve
+from pronto_jax.core import derivatives, discretize
+from pronto_jax.core.descent import LQSolution, lq_solve
+from pronto_jax.core.linalg import sym
+from pronto_jax.core.options import Options
+from pronto_jax.core.problem import Problem, _as_data
+from pronto_jax.core.regulator import regulator
+from pronto_jax.core.solution import Solution, Status
+from pronto_jax.core.derivatives import discretization
+from pronto_jax.core.solver import solve
 
 __all__ = ["POLISH_TOL", "solve_differentiable", "solution_jvp", "solution_vjp", "replace_data", "lq_affine", "LQSolution",
            "kkt_data", "KKTData"]
@@ -95,7 +95,7 @@ def lq_affine(A, B, Q, S, R, gx, gu, gN, PN, c=None, z0=None) -> LQSolution:
     subject to ``z_{k+1} = A_k z_k + B_k v_k + c_k``, ``z_0 = z0``, with the costate
     ``p_k = ∂V_k/∂z_k`` (needed by the reverse-mode contraction).
 
-    The one Riccati sweep of the package, :func:`pronto_jax.descent.lq_solve`
+    The one Riccati sweep of the package, :func:`pronto_jax.core.descent.lq_solve`
     (``descent.lq_direction`` is its case ``c = 0, z0 = 0``), with ``P_N``
     symmetrised and the costate returned.
     """
@@ -483,7 +483,7 @@ def _normalise_guess(guess):
 
 
 #: The rules for problems with free parameters, ``{"reverse": rule, "forward": rule}``: they
-#: build on this module's pieces, so :mod:`pronto_jax.free_sensitivity` registers them here
+#: build on this module's pieces, so :mod:`pronto_jax.diff.free_sensitivity` registers them here
 #: when it is imported (``import pronto_jax`` does) instead of this module importing it.
 FREE_RULES = {}
 
@@ -521,7 +521,7 @@ def solve_differentiable(problem: Problem, guess=None, *, options: Optional[Opti
 
     With free parameters (``Problem.free``) the optimal ``theta`` is differentiable
     too (e.g. ``dT*/d params``); ``T`` and the free entries carry no derivative (they
-    are initial guesses), nor does ``K`` (NaN); see :mod:`pronto_jax.free_sensitivity`.
+    are initial guesses), nor does ``K`` (NaN); see :mod:`pronto_jax.diff.free_sensitivity`.
     """
     guess = _normalise_guess(guess)
     st = _static_for(problem, guess, options, strict, gains)

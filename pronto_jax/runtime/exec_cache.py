@@ -32,7 +32,7 @@ the folder must be trusted (it is the user's own cache folder, ``PRONTO_JAX_CACH
 
 A loaded executable's custom calls must find their run-time ready.  jaxlib's CPU LAPACK
 kernels (``lapack_dpotrf_ffi``, ``lapack_dtrsm_ffi``: the Cholesky factorisation and solves
-of more than :data:`pronto_jax.linalg.CHOLESKY_FUSE_MAX` inputs, i.e. fleets of three
+of more than :data:`pronto_jax.core.linalg.CHOLESKY_FUSE_MAX` inputs, i.e. fleets of three
 vehicles and more) look up SciPy's LAPACK only when a program using them is *lowered*
 (``jaxlib.lapack.prepare_lapack_call``); a process that loads such a program without
 lowering one called a null function pointer (a segmentation fault on the second run of
@@ -469,7 +469,7 @@ def _targets(exe) -> list:
 def _save(path, exe, key=None):
     from jax.experimental import serialize_executable
 
-    from .io import atomic_path
+    from pronto_jax.runtime.io import atomic_path
 
     try:
         payload, _, out_tree = serialize_executable.serialize(exe)

@@ -27,7 +27,7 @@ projection).  One Riccati sweep on the augmented system leaves the value
 ``V_0(z̃) = ½ z̃ᵀP̃_0 z̃ + r̃_0ᵀ z̃`` at ``k = 0``, where ``z̃_0 = (0, δθ)`` with δθ free:
 ``δθ = −P̃_0[θθ]⁻¹ r̃_0[θ]`` (the Schur complement of the KKT system in δθ), and
 the forward rollout from ``z̃_0``.  The descent tiers are those of
-:func:`pronto_jax.descent.descent_direction`; a ``P̃_0[θθ]`` that is not positive
+:func:`pronto_jax.core.descent.descent_direction`; a ``P̃_0[θθ]`` that is not positive
 definite fails a tier like a ``Quu``.  The line search tries ``θ + γ δθ`` with the
 projection of ``(x + γ z, u + γ v)`` at the trial θ; a trial outside the bounds is
 rejected (the log barrier of the bounds is ``+inf`` there).
@@ -40,8 +40,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .descent import SHIFT_MAX, SHIFT_MIN, DirectionKind, first_usable, lq_backward, lq_forward, tier
-from .linalg import cho_solve, cholesky, mv, sym, tmv
+from pronto_jax.core.descent import (SHIFT_MAX, SHIFT_MIN, DirectionKind, first_usable, lq_backward, lq_forward, tier)
+from pronto_jax.core.linalg import cho_solve, cholesky, mv, sym, tmv
 
 #: Relative distance from a bound where the initial θ is moved to (if given on or past it).
 INTERIOR = 1e-3
@@ -274,7 +274,7 @@ def theta_regularizer(problem):
 
 
 def descent_direction(problem, A, B, W, WN_x, Wl, terms: ThetaTerms, hlx, hlu, hQr, hRr, Pr1, mu):
-    """The four tiers of :func:`pronto_jax.descent.descent_direction` on the augmented system.
+    """The four tiers of :func:`pronto_jax.core.descent.descent_direction` on the augmented system.
 
     ``W``/``Wl``: the (x, u) Newton / Gauss-Newton weights of the solver (``WN_x``
     unused: the augmented terminal Hessian ``terms.WN`` holds it).  The Gauss-Newton
@@ -313,7 +313,7 @@ def direction(problem, disc, d, x, u, theta, eps, delta, W, Wl, first, Qr, Rr, P
     Newton and Gauss-Newton weights and ``first`` the solver's first-order data at
     ``(x, u)`` (regulator gains, costates, linearisation, gradients).
     """
-    from .descent import Direction
+    from pronto_jax.core.descent import Direction
     _, q_next, A, B, _, hlx, hlu, _ = first
     terms = theta_terms(problem, disc, x, u, theta, q_next, eps, delta)
     fd, kind, mu_used = descent_direction(problem, A, B, W, None, Wl, terms, hlx, hlu,

@@ -70,8 +70,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import discretize
-from .problem import Problem
+from pronto_jax.core import discretize
+from pronto_jax.core.problem import Problem
 
 REFERENCES = ("hold", "hermite")
 

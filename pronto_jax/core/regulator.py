@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import jax
 
-from .linalg import cho_solve, cholesky, mm, sym, tmm, tmv
+from pronto_jax.core.linalg import cho_solve, cholesky, mm, sym, tmm, tmv
 
 
 def regulator_gain(A, B, P_next, hQ, hR):

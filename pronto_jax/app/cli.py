@@ -26,10 +26,10 @@ import sys
 import threading
 import time
 
-from .io import atomic_path, write_json, write_text
+from pronto_jax.runtime.io import atomic_path, write_json, write_text
 
 PROG = "pronto-jax"
-#: ``pronto-jax export --to`` and ``solve --export`` (:data:`pronto_jax.export.FORMATS`, not imported here)
+#: ``pronto-jax export --to`` and ``solve --export`` (:data:`pronto_jax.missions.export.FORMATS`, not imported here)
 EXPORT_FORMATS = ("ros2-bag", "mavlink", "qgc-plan", "gpx")
 
 
@@ -78,7 +78,7 @@ def _unit_tag(unit):
 
 def trajectory_columns(mission):
     """CSV column names: ``t_s``, then per vehicle ``v{i}_{state}_{unit}``, ``v{i}_{input}_{unit}``."""
-    from .vehicles import medusa
+    from pronto_jax.vehicles import medusa
 
     cols = ["t_s"]
     for i in range(mission.n_vehicles):
@@ -124,7 +124,7 @@ def write_trajectory_csv(path, result):
 def write_npz(path, result):
     import numpy as np
 
-    from .plot import vehicle_names
+    from pronto_jax.app.plot import vehicle_names
 
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:  # a file object: numpy appends no ".npz" to the name
@@ -186,7 +186,7 @@ def _print_candidates(say, result):
 
 def load_target(target, *, objective=None, T=None, N=None, T_bounds=None, say=None):
     """``(name, Mission)`` for a scenario name or a mission TOML file, with overrides applied."""
-    from . import examples
+    from pronto_jax.app import examples
 
     overrides = {k: v for k, v in dict(objective=objective, T=T, N=N, T_bounds=T_bounds).items() if v is not None}
     if target in examples.SCENARIOS:
@@ -202,7 +202,7 @@ def load_target(target, *, objective=None, T=None, N=None, T_bounds=None, say=No
         if os.path.isdir(target):
             raise UsageError(f"{target!r} is a directory, not a mission file")
         try:
-            from .missions.file import load_mission
+            from pronto_jax.missions.file import load_mission
         except ImportError as err:
             raise UsageError(f"cannot read mission files: pronto_jax.missions.file is not available ({err})") from None
         mission = load_mission(target)
@@ -257,7 +257,7 @@ def _describe(mission):
 def _at_once(mission, args) -> int:
     """How many solves of ``mission`` run at once: the multi-start's starts, a batched minimum-time
     search's batch, else 1."""
-    from .missions import multistart, plan
+    from pronto_jax.missions import multistart, plan
 
     if not mission.waypoints and multistart.applies(mission):
         return mission.tuning.starts
@@ -269,7 +269,7 @@ def _at_once(mission, args) -> int:
 def _solve(mission, args, say):
     """:func:`pronto_jax.missions.solve_mission` with the command's options, a progress bar over
     way-point legs and a line saying what is compiled and solved."""
-    from .missions import multistart, plan, solve_mission
+    from pronto_jax.missions import multistart, plan, solve_mission
 
     kw = dict(strategy=args.search, batch=plan.DEFAULT_BATCH if args.batch is None else args.batch)
     bar = None
@@ -348,7 +348,7 @@ def _report(say, result):
 
 # -- commands ----------------------------------------------------------------------------------
 def cmd_examples(args) -> int:
-    from . import examples
+    from pronto_jax.app import examples
 
     width = max(len(n) for n in examples.SCENARIOS)
     for name, (_, text) in examples.SCENARIOS.items():
@@ -376,7 +376,7 @@ class BackgroundImport:
         self._go = threading.Event()
 
         def work():
-            from .exec_cache import collector_paused
+            from pronto_jax.runtime.exec_cache import collector_paused
 
             self._go.wait()
             try:
@@ -402,13 +402,13 @@ def import_in_background(name: str) -> BackgroundImport:
     """Import module ``name`` in a thread while the interpreter waits for XLA (join it before use).
 
     The plots' matplotlib takes 0.4-1 s to import.  Started before the solve, it waits until
-    the interpreter waits for XLA (:func:`pronto_jax.exec_cache.when_busy`): once a plan's
+    the interpreter waits for XLA (:func:`pronto_jax.runtime.exec_cache.when_busy`): once a plan's
     programs are all traced and compiling, or loaded from disk.  An import during the traces
     would take turns with them, and they decide when the last compile starts.
     :meth:`BackgroundImport.join` starts it at once if nothing has.  An import that fails here
     fails again, with its message, where the module is used.
     """
-    from . import exec_cache
+    from pronto_jax.runtime import exec_cache
 
     imp = BackgroundImport(name)
     exec_cache.when_busy(imp.start_now)
@@ -416,7 +416,7 @@ def import_in_background(name: str) -> BackgroundImport:
 
 
 def cmd_solve(args) -> int:
-    from .missions.build import check_memory, check_step
+    from pronto_jax.missions.build import check_memory, check_step
 
     say = Reporter(args.quiet)
     say(f"pronto-jax solve {args.target}")
@@ -440,24 +440,24 @@ def cmd_solve(args) -> int:
     out = _prepare_dir(args.out or os.path.join("out", name))
     say(f"{name}: {_describe(mission)}")
     t0 = time.perf_counter()
-    plotting = import_in_background("pronto_jax.plot")
+    plotting = import_in_background("pronto_jax.app.plot")
     result = _solve(mission, args, say)
     say(f"solved in {time.perf_counter() - t0:.1f} s wall time")
     _report(say, result)
     plotting.join()
-    from . import plot
+    from pronto_jax.app import plot
 
     files = [write_trajectory_csv(os.path.join(out, "trajectory.csv"), result),
              write_npz(os.path.join(out, "trajectory.npz"), result)]
     if _has_origin(mission):
-        from .geo import geojson_text
+        from pronto_jax.ocean.geo import geojson_text
 
         files.append(write_text(os.path.join(out, "trajectory.geojson"), geojson_text(result, mission.geo)))
     files += plot.save_all(result, out, dpi=args.dpi)
     if args.animate:
         files.append(plot.animate(result, os.path.join(out, "animation.gif")))
     if args.export:
-        from .export import default_path, export
+        from pronto_jax.missions.export import default_path, export
 
         for to in dict.fromkeys(args.export):  # each format once, in the order given
             files += export(result, to, default_path(out, to))
@@ -477,7 +477,7 @@ def cmd_solve(args) -> int:
 
 def _check_exports(formats, mission):
     """Refuse, before a solve, an export that needs latitude and longitude of a mission without them."""
-    from .export import NEEDS_GEO
+    from pronto_jax.missions.export import NEEDS_GEO
 
     for to in formats or ():
         if to in NEEDS_GEO and not _has_origin(mission):
@@ -486,7 +486,7 @@ def _check_exports(formats, mission):
 
 
 def cmd_export(args) -> int:
-    from .export import default_path, export, load_plan
+    from pronto_jax.missions.export import default_path, export, load_plan
 
     say = Reporter(args.quiet)
     plan = load_plan(args.plan)
@@ -502,9 +502,9 @@ def cmd_export(args) -> int:
 def cmd_sweep(args) -> int:
     import numpy as np
 
-    from . import plot
-    from .missions import plan
-    from .missions.build import check_memory
+    from pronto_jax.app import plot
+    from pronto_jax.missions import plan
+    from pronto_jax.missions.build import check_memory
 
     say = Reporter(args.quiet)
     lo, hi = args.T_range
@@ -546,7 +546,8 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_warmup(args) -> int:
-    from . import exec_cache, warmup
+    from pronto_jax.runtime import exec_cache
+    from pronto_jax.app import warmup
 
     say = Reporter(args.quiet)
     progs = warmup.programs(vehicles=args.vehicles, obstacles=args.obstacles, N=args.N, currents=args.currents,
@@ -577,7 +578,7 @@ def cmd_warmup(args) -> int:
 
 
 def cmd_make_ocean(args) -> int:
-    from . import synthetic
+    from pronto_jax.ocean import synthetic
 
     say = Reporter(args.quiet)
     if not (math.isfinite(args.hours) and args.hours > 0):
@@ -602,7 +603,7 @@ def write_replan_csvs(out, result):
     scratch with classes to choose; empty where the plan keeps the class it was warm-started from)."""
     import numpy as np
 
-    from .vehicles import medusa
+    from pronto_jax.vehicles import medusa
 
     ex = result.executed
     cols = ["t_s"]
@@ -629,15 +630,15 @@ def write_replan_csvs(out, result):
 
 
 def cmd_replan(args) -> int:
-    from . import plot, replan
-    from .missions import multistart
+    from pronto_jax.app import plot, replan
+    from pronto_jax.missions import multistart
 
     say = Reporter(args.quiet)
     say(f"pronto-jax replan {args.target} --truth {args.truth}")
     if not os.path.exists(args.truth) or os.path.isdir(args.truth):
         raise UsageError(f"--truth: {args.truth!r} is not an existing mission file")
     name, mission = load_target(args.target, T=args.T, objective="energy" if args.T is not None else None)
-    from .missions.file import load_mission
+    from pronto_jax.missions.file import load_mission
 
     truth = load_mission(args.truth)
     if args.starts is not None and args.starts < 1:
@@ -850,7 +851,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar, nothing but errors")
     p.set_defaults(func=cmd_warmup)
 
-    from .synthetic import KINDS, ORIGIN
+    from pronto_jax.ocean.synthetic import KINDS, ORIGIN
 
     p = sub.add_parser("make-ocean", help="write a synthetic CF NetCDF current file", formatter_class=fmt,
                        description="Write a synthetic gridded current (uo, vo on time, depth, latitude, "

@@ -41,15 +41,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import derivatives, free
-from .derivatives import Discretization, discretization
-from .descent import SHIFT_MAX, SHIFT_MIN, SHIFT_TRIES, Direction, DirectionKind, descent_direction
-from .linesearch import LineSearchResult, armijo
-from .options import Options
-from .problem import Problem
-from .projection import project
-from .regulator import regulator_and_costate
-from .solution import History, Solution, Status
+from pronto_jax.core import derivatives, free
+from pronto_jax.core.derivatives import Discretization, discretization
+from pronto_jax.core.descent import (SHIFT_MAX, SHIFT_MIN, SHIFT_TRIES, Direction, DirectionKind, descent_direction)
+from pronto_jax.core.linesearch import LineSearchResult, armijo
+from pronto_jax.core.options import Options
+from pronto_jax.core.problem import Problem
+from pronto_jax.core.projection import project
+from pronto_jax.core.regulator import regulator_and_costate
+from pronto_jax.core.solution import History, Solution, Status
 
 __all__ = ["solve", "coarsen_guess", "coarse_problem", "coarse_options", "refine", "newton_step_data", "discretization", "Discretization", "TRACE_COUNT"]
 
@@ -202,7 +202,7 @@ def _newton_direction(c: _Solve, s: _LoopState, eps, delta, first, iterate):
     data = c.data
 
     def newton():
-        if c.disc is not None:  # free parameters: the augmented Newton step (pronto_jax.free)
+        if c.disc is not None:  # free parameters: the augmented Newton step (pronto_jax.core.free)
             W, Wl, _ = derivatives.newton_weights(c.d, s.x, s.u, eps, delta, first[4], first[1])
             return free.direction(c.problem, c.disc, c.d, s.x, s.u, s.theta, eps, delta, W, Wl, first,
                                   data.Q_r, data.R_r, data.P_r1, s.mu)
