@@ -71,8 +71,9 @@ def test_candidates_distinct_classes_first():
     # one decision flipped before two
     assert sum(a != b for a, b in zip(classes[1], classes[0])) == 1
     assert sum(a != b for a, b in zip(classes[3], classes[0])) == 2
-    _, three = ms.starts_of(m, 3)
-    assert [s.sides for s in three] == classes[:3]
+    _, three = ms.starts_of(m, 3)  # four classes, three starts: the roadmap's three cheapest (issue 33)
+    assert [s.kind for s in three] == ["roadmap"] * 3 and [s.rank for s in three] == [1, 2, 3]
+    assert len({s.sides for s in three}) == 3 and {s.sides for s in three} < set(classes)
     _, one = ms.starts_of(m, 1)
     assert [s.kind for s in one] == ["default"]
     # a far obstacle (outside the corridor) is no decision

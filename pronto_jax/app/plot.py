@@ -201,7 +201,8 @@ def mission_map(result, ax=None, *, hulls: int = 9, hull_scale: float = 1.0, cur
     filled Circle (the body, ``gid="obstacle"``) and a dashed Circle (radius + safety,
     ``gid="safety"``), and the current at t = 0 as quiver arrows in the background.
     With ``candidates``, the other plans of a multi-start (``result.candidates``) are
-    drawn faint behind the chosen one (``gid="candidate"``, one line per vehicle).
+    drawn faint behind the chosen one (``gid="candidate"``, one line per vehicle), and the
+    roadmap's path of each class a start came from fainter still, dashed (``gid="roadmap"``).
     """
     m = result.mission
     names = vehicle_names(m)
@@ -234,6 +235,12 @@ def mission_map(result, ax=None, *, hulls: int = 9, hull_scale: float = 1.0, cur
                                     gid="waypoint_radius", label="_waypoint_radius", zorder=6))
     N1 = result.x.shape[1]
     if candidates:
+        drawn = False
+        for c in getattr(result, "candidates", None) or []:  # the roadmap's classes, fainter still
+            for path in getattr(c, "road", None) or ():
+                ax.plot(path[:, 0], path[:, 1], color="0.45", lw=0.7, alpha=0.3, ls="--", gid="roadmap",
+                        zorder=2.2, label="roadmap's classes" if not drawn else "_roadmap")
+                drawn = True
         drawn = False
         for c in getattr(result, "candidates", None) or []:
             if c.chosen or c.x is None:

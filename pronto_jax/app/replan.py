@@ -544,7 +544,7 @@ class _Loop:
         for st in starts:
             if st is not None and st.kind == "wider" and st.sides in reached:
                 continue  # wider swings only for a class not reached yet
-            gx, gu = build.guess(gm, self.T - t, x0=x0, bumps=None if st is None else st.bumps)
+            gx, gu = multistart.start_guess(gm, self.T - t, st, x0=x0)
             exe, w, c = self._exe(_fresh_program, (prob, gx, gu), dict(options=self.opts_fresh))
             cw, cc = cw + w, cc + c
             sol = exe(prob, gx, gu)

@@ -48,7 +48,7 @@ from pronto_jax.core.solution import status_name
 from pronto_jax.core import solver
 from pronto_jax.core.solver import coarsen_guess
 from pronto_jax.vehicles import medusa
-from pronto_jax.missions import build, plan
+from pronto_jax.missions import build, plan, roadmap
 from pronto_jax.missions.spec import Mission, check_number
 
 #: The coarse grid has at least this many steps (the largest factor of N that leaves them).
@@ -186,17 +186,37 @@ def class_words(mission: Mission, decs, sides, *, x0=None, goals=None) -> str:
 @dataclasses.dataclass(frozen=True)
 class Start:
     """One initial guess of the multi-start: its class (``sides``, one per decision), the
-    bumps that make it, and whether it is the default guess, a wider variant or padding."""
+    bumps that make it, and whether it is the default guess, a wider variant, padding or a class
+    of the roadmap (``rank``: its place in the roadmap's ranking, ``road``: the
+    :class:`.roadmap.RoadClass` whose paths make its guess, :func:`start_guess`)."""
 
     sides: tuple
     bumps: Optional[list]  # None: the default guess (build.lateral_offsets)
-    kind: str  # "default", "class", "wider", "padding"
+    kind: str  # "default", "class", "wider", "padding", "roadmap"
+    rank: Optional[int] = None
+    road: Optional[object] = dataclasses.field(default=None, repr=False, compare=False)
 
 
-def starts_of(mission: Mission, starts: int, *, x0=None, goals=None):
+def start_guess(mission: Mission, T, start: Optional[Start], *, x0=None, goals=None):
+    """The guess curve of a start (:func:`.roadmap.guess` along a roadmap class's paths, else
+    :func:`build.guess` with the start's bumps; the default guess for None)."""
+    if start is not None and start.road is not None:
+        return roadmap.guess(mission, T, start.road, x0=x0, goals=goals)
+    return build.guess(mission, T, x0=x0, goals=goals, bumps=None if start is None else start.bumps)
+
+
+def starts_of(mission: Mission, starts: int, *, x0=None, goals=None, objective=None, T=None):
     """``(decisions, [Start] * starts)``: the default guess, the other classes by the
-    number of decisions they flip (fewest first), the wider swings, then padding."""
+    number of decisions they flip (fewest first), the wider swings, then padding.  Where the
+    decisions make more classes than ``starts`` (:func:`.roadmap.wanted`), the ``starts``
+    cheapest classes of the roadmap instead, in its order (:func:`.roadmap.classes`, its quick
+    cost for ``objective`` at ``T``, default the mission's; no padding: fewer where it finds
+    fewer), the rest ranked out before any solve."""
     decs = decisions(mission, x0=x0, goals=goals)
+    if roadmap.wanted(mission, decs, starts):
+        road = roadmap.classes(mission, decs, x0=x0, goals=goals, objective=objective, T=T, k=starts)
+        if road:
+            return decs, [Start(c.sides, None, "roadmap", rank=c.rank, road=c) for c in road]
     V = mission.n_vehicles
     default = tuple(d.default for d in decs)
 
@@ -372,7 +392,7 @@ class _Sweep:
         from pronto_jax.missions import mintime
 
         self.mission, self.x0, self.goals, self.objective = mission, x0, goals, objective
-        self.decs, all_starts = starts_of(mission, starts, x0=x0, goals=goals)
+        self.decs, all_starts = starts_of(mission, starts, x0=x0, goals=goals, objective=objective, T=T)
         self.starts = [s for s in all_starts if s.kind != "padding"]  # repeats of the default: not solved again
         self.structure = st = build.structure_of(mission)
         if objective == "time":
@@ -384,7 +404,7 @@ class _Sweep:
             self.problem = build.build_problem(mission, T, x0=x0, objective=objective, goals=goals)
             self.options = build.options(mission)
             T_guess = T_step = float(T)
-        self.guesses = [build.guess(mission, T_guess, x0=x0, goals=goals, bumps=s.bumps) for s in self.starts]
+        self.guesses = [start_guess(mission, T_guess, s, x0=x0, goals=goals) for s in self.starts]
         self.c = build.coarse_factor(mission, T=T_step, x0=x0, goals=goals)
         V, O = mission.n_vehicles, st.n_obstacles
         mask = np.zeros(V * O + (len(build.pairs(V)) if st.collisions else 0), bool)
@@ -552,12 +572,13 @@ def _sweep_plan(mission: Mission, starts: int, *, x0=None, goals=None, objective
             route = sw.words_of_bits(_class_bits(sw.structure, sw.problem, x, sw.stbd, xp=np) & sw.mask)
             recs.append(Candidate(i, start_words, route, st.kind, "full", float(sol.raw_cost),
                                   float(np.sum(np.asarray(mt["energy_wh"]))), _plan_T(sw, sol), _valid(polished[k]),
-                                  status_name(sol.status), x=x.reshape(-1, V, build.NX).transpose(1, 0, 2)))
+                                  status_name(sol.status), x=x.reshape(-1, V, build.NX).transpose(1, 0, 2),
+                                  **_road_fields(st)))
         else:
             s = sols[k]
             recs.append(Candidate(i, start_words, sw.words_of_bits(bits[k]), st.kind, grid, float(s.raw_cost),
                                   float(energy[k]), _plan_T(sw, s), None, status_name(s.status),
-                                  x=np.asarray(s.x).reshape(-1, V, build.NX).transpose(1, 0, 2)))
+                                  x=np.asarray(s.x).reshape(-1, V, build.NX).transpose(1, 0, 2), **_road_fields(st)))
     n_starts = len(recs)
 
     def result(k):
@@ -590,7 +611,9 @@ class Candidate:
     says whether it passed) or "coarse" (solved on the coarse grid only: ``valid`` None);
     ``cost``: the objective without barrier terms on that grid; ``energy_wh`` and ``T``
     of that plan; ``status`` of that solve; ``chosen``: the mission's result.
-    ``x (V, n+1, 6)``: its trajectory (for the map).
+    ``x (V, n+1, 6)``: its trajectory (for the map).  ``rank``: for a start from the roadmap,
+    its class's place in the roadmap's ranking (1: the cheapest by its quick cost), ``road``
+    the roadmap's paths of that class (one ``(n, 2)`` array per vehicle, for the map).
     """
 
     index: int
@@ -605,13 +628,22 @@ class Candidate:
     status: str
     chosen: bool = False
     x: Optional[np.ndarray] = dataclasses.field(default=None, repr=False, compare=False)
+    rank: Optional[int] = None
+    road: Optional[tuple] = dataclasses.field(default=None, repr=False, compare=False)
 
     def as_dict(self) -> dict:
         d = {k: getattr(self, k) for k in ("index", "start", "route", "kind", "grid", "cost", "energy_wh", "T",
-                                           "valid", "status", "chosen")}
+                                           "valid", "status", "chosen", "rank")}
         d["cost"] = None if not math.isfinite(d["cost"]) else d["cost"]
         d["energy_wh"] = None if not math.isfinite(d["energy_wh"]) else d["energy_wh"]
         return d
+
+
+def _road_fields(start: Start) -> dict:
+    """A candidate's ``rank`` and ``road`` (the roadmap's paths as drawn) from its start."""
+    if start.road is None:
+        return {}
+    return dict(rank=start.rank, road=roadmap.drawn(start.road))
 
 
 def resolve_starts(mission: Mission, starts=None) -> int:
@@ -678,7 +710,7 @@ class _Setup:
         """The multi-start at final time T: ``(program output (host), candidates, best index or None)``."""
         m = self.mission
         prob = build.build_problem(m, T, x0=self.x0, objective=self.objective, goals=self.goals)
-        gs = [build.guess(m, T, x0=self.x0, goals=self.goals, bumps=s.bumps) for s in self.starts]
+        gs = [start_guess(m, T, s, x0=self.x0, goals=self.goals) for s in self.starts]
         gx = jnp.stack([g[0] for g in gs])
         gu = jnp.stack([g[1] for g in gs])
         args = (prob, gx, gu, self.stbd, self.mask)
@@ -709,13 +741,14 @@ class _Setup:
                 p = picks.index(k)
                 recs.append(Candidate(k, start_words, self.words_of_bits(bits[p]), st.kind, "full", float(raw[p]),
                                       float(energy[p]), float(T), bool(valid[p]), status_name(status[p]),
-                                      x=xs[p].reshape(-1, V, build.NX).transpose(1, 0, 2)))
+                                      x=xs[p].reshape(-1, V, build.NX).transpose(1, 0, 2), **_road_fields(st)))
             else:
                 c = out["coarse"]
                 recs.append(Candidate(k, start_words, self.words_of_bits(np.asarray(c["bits"])[k]), st.kind,
                                       "coarse", float(np.asarray(c["raw_cost"])[k]), float(np.asarray(c["energy"])[k]),
                                       float(T), None, status_name(np.asarray(c["status"])[k]),
-                                      x=np.asarray(c["x"])[k].reshape(-1, V, build.NX).transpose(1, 0, 2)))
+                                      x=np.asarray(c["x"])[k].reshape(-1, V, build.NX).transpose(1, 0, 2),
+                                      **_road_fields(st)))
         return recs
 
     @staticmethod
