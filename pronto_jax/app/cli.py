@@ -430,6 +430,13 @@ def cmd_solve(args) -> int:
         if args.starts < 1:
             raise UsageError(f"--starts: expected an integer >= 1, got {args.starts}")
         mission = mission.replace(tuning=dataclasses.replace(mission.tuning, starts=args.starts))
+    if getattr(args, "robust", None) is not None:
+        if not mission.ensemble:
+            raise UsageError(f"--robust: {args.target} has no forecast ensemble ([current] kind = \"grid\" with "
+                             "files = [...] or a file with a member dimension)")
+        mission = mission.replace(robust=args.robust)
+    if mission.robust is not None:
+        return _solve_robust(mission, args, say, name)
     check_memory(mission, batch=_at_once(mission, args))  # before any folder or array is made
     T_longest = mission.T_bounds[1] if mission.objective == "time" and mission.T_bounds else mission.T
     if not mission.waypoints and T_longest is not None:
@@ -473,6 +480,80 @@ def cmd_solve(args) -> int:
         Reporter.warn(f"solved, but the plan is not valid: {result.message.removeprefix('not valid: ')}")
         return 1
     return 0
+
+
+def _solve_robust(mission, args, say, name) -> int:
+    """``solve`` of a robust mission: the plan made on the ensemble mean and the robust plan, both
+    flown in every member (:func:`pronto_jax.missions.robust.solve_robust`); writes the reference's
+    trajectory and figures, fan.png, members.png, members.csv and summary.json."""
+    from pronto_jax.missions import robust
+    from pronto_jax.missions.build import check_step
+
+    if mission.T is not None:
+        check_step(mission.replace(ensemble=(), robust=None), mission.T)
+    if args.json:
+        _prepare_file(args.json)
+    _check_exports(args.export, mission)
+    out = _prepare_dir(args.out or os.path.join("out", name))
+    M = len(mission.ensemble)
+    say(f"{name}: {_describe(mission)}; a robust plan ({mission.robust}) over {M} ensemble members")
+    say("planning on the ensemble mean, then the robust plan (the members as one batched program) ...")
+    t0 = time.perf_counter()
+    result = robust.solve_robust(mission, starts=args.starts)
+    say(f"solved in {time.perf_counter() - t0:.1f} s wall time (robust solve {result.solve_seconds:.2f} s, "
+        f"compile {result.compile_seconds:.1f} s)")
+    say(iteration_table(result.solution))
+    say(f"{'member':>6}  {'mean-field plan':^34}  {'robust plan':^34}")
+    for a, b in zip(result.outcomes["mean_field"], result.outcomes["robust"]):
+        def cell(o):
+            cl = o["min_obstacle_clearance_m"]
+            la = o["min_land_clearance_m"]
+            return (f"{o['energy_wh']:7.3f} Wh {o['terminal_position_error_m']:5.2f} m "
+                    f"{'-' if cl is None else f'{cl:6.2f}'} {'-' if la is None else f'{la:6.2f}'} "
+                    f"{'ok ' if o['valid'] else 'NO '}")
+        say(f"{a['member']:>6}  {cell(a)}  {cell(b)}")
+    s = result.summary()
+    say(f"mean energy over the members: mean-field plan {s['mean_field']['mean_energy_wh']:.3f} Wh "
+        f"({s['mean_field']['members_valid']}/{M} members hold), robust plan {s['mean_energy_wh']:.3f} Wh "
+        f"({s['members_valid']}/{M} hold): price {s['price_mean_energy_wh']:+.3f} Wh")
+    say(result.message)
+    from pronto_jax.app import ensemble_plot, plot
+
+    ref = result.reference
+    files = [write_trajectory_csv(os.path.join(out, "trajectory.csv"), ref),
+             write_npz(os.path.join(out, "trajectory.npz"), ref)]
+    files += plot.save_all(ref, out, dpi=args.dpi)
+    files += ensemble_plot.save_all(result, out, dpi=args.dpi)
+    files.append(_write_members_csv(os.path.join(out, "members.csv"), result))
+    if args.export:
+        from pronto_jax.missions.export import default_path, export
+
+        for to in dict.fromkeys(args.export):
+            files += export(ref, to, default_path(out, to))
+    summary_path = os.path.join(out, "summary.json")
+    s["target"] = args.target
+    s["files"] = [os.path.basename(f) for f in files + [summary_path]]
+    files.append(write_json(summary_path, s))
+    if args.json:
+        files.append(write_json(args.json, s))
+    say("wrote:")
+    for f in files:
+        say(f"  {f}")
+    if not result.valid:
+        Reporter.warn(f"solved, but the robust plan is not valid: {result.message.removeprefix('not valid: ')}")
+        return 1
+    return 0
+
+
+def _write_members_csv(path, result):
+    """``members.csv``: one row per member and plan (mean_field, robust) with the member outcomes."""
+    keys = ["energy_wh", "terminal_position_error_m", "terminal_heading_error_deg", "min_obstacle_clearance_m",
+            "min_land_clearance_m", "min_vehicle_separation_margin_m", "rps_min", "rps_max", "valid"]
+    lines = ["plan,member," + ",".join(keys)]
+    for planname in ("mean_field", "robust"):
+        for o in result.outcomes[planname]:
+            lines.append(f"{planname},{o['member']}," + ",".join("" if o[k] is None else str(o[k]) for k in keys))
+    return write_text(path, "\n".join(lines) + "\n")
 
 
 def _check_exports(formats, mission):
@@ -588,8 +669,13 @@ def cmd_make_ocean(args) -> int:
     lat, lon = args.origin
     if not (-89 <= lat <= 89 and -180 <= lon <= 360):
         raise UsageError(f"--origin: expected LAT in [-89, 89] and LON in [-180, 360] (deg), got {lat:g} {lon:g}")
+    if args.members is not None and args.members < 2:
+        raise UsageError(f"--members: expected an integer >= 2, got {args.members}")
     _prepare_file(args.out)
-    path = synthetic.make_ocean(args.kind, args.out, origin=(lat, lon), hours=args.hours, count=args.count)
+    path = synthetic.make_ocean(args.kind, args.out, origin=(lat, lon), hours=args.hours, count=args.count,
+                                members=args.members, seed=args.seed)
+    if args.members is not None:
+        say(f"an ensemble of {args.members} members (seed {args.seed}) along the member dimension")
     say(f"wrote {path}: synthetic {args.kind}, {args.count} times over {args.hours:g} h, origin "
         f"({lat:g}, {lon:g}); use it with [geo] origin = [{lat:g}, {lon:g}] and "
         f'[current] kind = "grid", file = "{os.path.basename(path)}"')
@@ -761,6 +847,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="initial guesses of the multi-start: the ways around the obstacles near the route and "
                         "of giving way, solved in one batch, the best valid plan kept (default: the mission's "
                         "tuning.starts, 8; 1: the default guess alone)")
+    p.add_argument("--robust", choices=("mean", "worst"),
+                   help="plan one reference that holds in every member of the mission's forecast ensemble "
+                        "([current] files = [...] or a file with a member dimension): the mean or a smooth "
+                        "worst of the members' energy (overrides the file's [mission] robust); writes fan.png, "
+                        "members.png and members.csv too")
     p.add_argument("--out", metavar="DIR", help="output directory (default out/<name>)")
     p.add_argument("--json", metavar="FILE", help="also write the summary alone to FILE")
     p.add_argument("--animate", action="store_true", help="also write animation.gif")
@@ -863,6 +954,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"the grid's local origin in degrees (default {ORIGIN[0]} {ORIGIN[1]})")
     p.add_argument("--hours", type=float, default=1.0, help="time span of the file (h, default 1)")
     p.add_argument("--count", type=_integer, default=13, help="number of times in the file (default 13)")
+    p.add_argument("--members", type=_integer, metavar="M",
+                   help="write a forecast ensemble of M perturbed copies along a member dimension (the double "
+                        "gyre's strength, phase and position; the tidal channel's amplitude)")
+    p.add_argument("--seed", type=_integer, default=0, help="random seed of the ensemble's perturbations (default 0)")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
     p.set_defaults(func=cmd_make_ocean)
 

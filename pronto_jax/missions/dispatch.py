@@ -31,6 +31,9 @@ def solve_mission(mission: Mission, *, strategy: str = "free", batch: int = plan
     """
     if not isinstance(mission, Mission):
         raise ValueError(f"mission: expected a Mission, got {type(mission).__name__}")
+    if mission.robust is not None:  # a robust plan over a forecast ensemble: a RobustResult
+        from pronto_jax.missions import robust
+        return robust.solve_robust(mission, starts=starts)
     how = plan.search_strategy(strategy)
     several = not mission.waypoints and multistart.applies(mission, starts)
     at_once = batch if mission.objective == "time" and how == "batch" else 1

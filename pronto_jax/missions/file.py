@@ -37,11 +37,11 @@ __all__ = ["MissionFileError", "load_mission", "loads_mission", "mission_to_toml
 TABLES = ("mission", "geo", "current", "vehicles", "obstacles", "safety", "formation", "waypoints", "tuning")
 #: Current kinds a file may name, with their keys besides ``kind``.
 CURRENT_KINDS = {"none": (), "uniform": ("velocity",), "shear_tanh": ("amplitude",),
-                 "grid": ("file", "u", "v", "depth", "time_origin")}
+                 "grid": ("file", "files", "ensemble_dim", "u", "v", "depth", "time_origin")}
 #: Vehicle models a file may name.
 MODELS = ("medusa",)
 
-_MISSION_KEYS = ("name", "objective", "T", "T_bounds", "N", "waypoint_mode", "waypoint_legs")
+_MISSION_KEYS = ("name", "objective", "T", "T_bounds", "N", "waypoint_mode", "waypoint_legs", "robust")
 _VEHICLE_KEYS = ("name", "model", "start", "goal", "start_latlon", "goal_latlon", "params")
 _OBSTACLE_KEYS = ("center", "radius", "safety", "velocity", "track", "appear_at")
 _GEO_KEYS = ("origin", "land_safety")
@@ -329,11 +329,25 @@ def _read_mission(doc: dict, default_name: str, base_dir: Optional[str] = None) 
     if waypoints and formation is not None and waypoint_mode == "route":
         _check_route_start(vehicles, formation)
 
+    ensemble = getattr(current.field, "ensemble", None) if current.kind == "grid" else None
+    robust = None
+    if "robust" in mt:
+        from pronto_jax.missions.spec import ROBUST_MODES
+        robust = _string(mt["robust"], "mission.robust")
+        if robust not in ROBUST_MODES:
+            raise _Invalid("mission.robust", f"expected {' or '.join(json.dumps(o) for o in ROBUST_MODES)}, "
+                                             f"got {_show(robust)}")
+        if ensemble is None:
+            raise _Invalid("mission.robust", "a robust plan needs a forecast ensemble: [current] kind = \"grid\" "
+                                             "with files = [...] (one member each) or a file with a member dimension")
+        if objective != "energy":
+            raise _Invalid("mission.robust", f"a robust plan is a minimum-energy plan at T, not {_show(objective)}")
     return Mission(vehicles=tuple(Vehicle(s, g, p, name=n) for s, g, p, n in vehicles),
                    objective=objective, T=T, T_bounds=T_bounds, N=N, current=current,
                    obstacles=tuple(obstacles), vehicle_distance=vehicle_distance, formation=formation,
                    waypoints=tuple(waypoints), tuning=tuning, name=name, geo=geo,
-                   waypoint_mode=waypoint_mode, waypoint_legs=waypoint_legs)
+                   waypoint_mode=waypoint_mode, waypoint_legs=waypoint_legs,
+                   ensemble=ensemble.currents() if ensemble is not None else (), robust=robust)
 
 
 def _read_geo(gt):
@@ -386,20 +400,66 @@ def _read_track(o, key):
 
 
 def _read_grid_current(ct, base_dir, geo) -> Current:
-    """``[current] kind = "grid"``: a gridded current from a NetCDF or NPZ file."""
+    """``[current] kind = "grid"``: a gridded current from a NetCDF or NPZ file, or a forecast
+    ensemble (``files = [...]``, one member each, or one file with a member dimension): then the
+    ensemble mean, its field carrying the :class:`~pronto_jax.ocean.ensemble.Ensemble`."""
     from pronto_jax.ocean import fields as ocean
 
-    name = _string(_required(ct, "current", "file", 'file = "currents.nc" (NetCDF or NPZ, relative to the '
-                                                    'mission file)'), "current.file")
-    path = name if os.path.isabs(name) or base_dir is None else os.path.join(base_dir, name)
+    def where(name):
+        return name if os.path.isabs(name) or base_dir is None else os.path.join(base_dir, name)
+
     kw = {k: _string(ct[k], f"current.{k}") for k in ("u", "v", "time_origin") if k in ct}
     if "depth" in ct:
         kw["depth"] = _number(ct["depth"], "current.depth", nonnegative=True)
+    if "files" in ct or "ensemble_dim" in ct:
+        return _read_ensemble(ct, where, kw, geo)
+    name = _string(_required(ct, "current", "file", 'file = "currents.nc" (NetCDF or NPZ, relative to the '
+                                                    'mission file), or files = [...] (an ensemble)'), "current.file")
+    path = where(name)
+    from pronto_jax.ocean import ensemble as ens
+    try:
+        if os.path.isfile(path) and ens.member_dim_of(path) is not None:  # one file of an ensemble
+            return _read_ensemble(ct, where, kw, geo)
+    except ocean.FieldFileError as err:
+        raise _Invalid("current.file", str(err)) from None
     try:
         field = ocean.load_field(path, geo=geo, **kw)
     except ocean.FieldFileError as err:
         raise _Invalid("current.file", str(err)) from None
     field.file_keys = dict(file=os.path.abspath(path), **kw)
+    return field.current()
+
+
+def _read_ensemble(ct, where, kw, geo) -> Current:
+    """A forecast ensemble of ``[current]``: ``files = [...]`` or ``file`` with a member dimension
+    (``ensemble_dim``, default the first of ``member``, ``realization``, ``number``)."""
+    from pronto_jax.ocean import ensemble as ens
+    from pronto_jax.ocean import fields as ocean
+
+    if "files" in ct and "file" in ct:
+        raise _Invalid("current.files", "give file (one file, with a member dimension) or files (one member "
+                                        "each), not both")
+    if "files" in ct:
+        raw = ct["files"]
+        if not isinstance(raw, list) or len(raw) < 2:
+            raise _Invalid("current.files", f"expected a list of at least 2 member files, got {_show(raw)}")
+        names = [_string(f, _idx("current.files", i)) for i, f in enumerate(raw)]
+        src, key = [where(n) for n in names], "current.files"
+    else:
+        name = _string(_required(ct, "current", "file", 'file = "ensemble.nc" (with a member dimension)'),
+                       "current.file")
+        src, key = where(name), "current.file"
+    dim = _string(ct["ensemble_dim"], "current.ensemble_dim") if "ensemble_dim" in ct else None
+    try:
+        e = ens.load_ensemble(src, ensemble_dim=dim, geo=geo, **kw)
+    except ocean.FieldFileError as err:
+        raise _Invalid(key, str(err)) from None
+    keys = dict(files=[os.path.abspath(p) for p in src]) if isinstance(src, list) else dict(file=os.path.abspath(src))
+    if dim is not None:
+        keys["ensemble_dim"] = dim
+    e.file_keys = dict(keys, **kw)
+    field = e.mean
+    field.ensemble = e
     return field.current()
 
 
@@ -691,6 +751,8 @@ def mission_to_toml(mission: Mission) -> str:
         L.append(f"waypoint_mode = {_fmt_str(mission.waypoint_mode)}")
     if mission.waypoint_legs != "free":
         L.append(f"waypoint_legs = {_fmt_str(mission.waypoint_legs)}")
+    if mission.robust is not None:
+        L.append(f"robust = {_fmt_str(mission.robust)}")
 
     geo = mission.geo
     if geo is not None:
@@ -706,7 +768,8 @@ def mission_to_toml(mission: Mission) -> str:
     if cur.kind == "grid":
         keys = getattr(cur.field, "file_keys", None) or dict(file=os.path.abspath(cur.field.source))
         L += ["", "[current]", 'kind = "grid"']
-        L += [f"{k} = {_fmt_float(v) if k == 'depth' else _fmt_str(v)}" for k, v in keys.items()]
+        L += [f"{k} = " + (_fmt_float(v) if k == 'depth' else "[" + ", ".join(map(_fmt_str, v)) + "]"
+                           if isinstance(v, (list, tuple)) else _fmt_str(v)) for k, v in keys.items()]
     elif cur.kind != "none":
         L += ["", "[current]", f"kind = {_fmt_str(cur.kind)}"]
         if cur.kind == "uniform":

@@ -26,6 +26,9 @@ WAYPOINT_MODES = ("route", "legs")
 #: How a route's leg durations are set: "free" (decision variables of the solve, the time warp of
 #: :mod:`pronto_jax.missions.route`) or "fixed" (fractions of T from the leg lengths).
 WAYPOINT_LEGS = ("free", "fixed")
+#: A robust plan's objective over the members of a forecast ensemble (:mod:`pronto_jax.missions.robust`):
+#: the mean over the members, or a smooth worst (log-sum-exp).
+ROBUST_MODES = ("mean", "worst")
 
 
 def _vec(name, value, size):
@@ -326,6 +329,10 @@ class Mission:
     and ``N`` are the whole route's, in "legs" each leg's.  ``waypoint_legs`` (one of
     :data:`WAYPOINT_LEGS`): in a route, whether the solver chooses the leg durations
     ("free", default) or they are fixed fractions of T from the leg lengths ("fixed").
+    ``ensemble``: the members of a forecast ensemble (Currents of one kind; ``current`` is then
+    their mean, the field a deterministic plan uses), or ``()``; ``robust`` (one of
+    :data:`ROBUST_MODES`, or None): plan one reference whose closed-loop flight holds in every
+    member, the mean or a smooth worst of their costs (:mod:`pronto_jax.missions.robust`).
     """
 
     vehicles: tuple
@@ -343,6 +350,8 @@ class Mission:
     geo: Optional[Geo] = None
     waypoint_mode: str = "route"
     waypoint_legs: str = "free"
+    ensemble: tuple = ()
+    robust: Optional[str] = None
 
     def __post_init__(self):
         vehicles = _items("vehicles", self.vehicles, "Vehicle objects")
@@ -396,6 +405,80 @@ class Mission:
             raise ValueError(f"waypoint_legs: expected one of {WAYPOINT_LEGS}, got {self.waypoint_legs!r}")
         self._check_geometry()
         self._check_ocean()
+        self._check_ensemble()
+
+    def _check_ensemble(self):
+        """``ensemble``: the members of a forecast ensemble (Currents of one kind, ``current`` their
+        mean); ``robust``: plan for every member (:data:`ROBUST_MODES`), which needs an ensemble."""
+        members = _items("ensemble", self.ensemble, "Current objects (the members of a forecast ensemble)")
+        if members and (len(members) < 2 or not all(isinstance(c, Current) for c in members)):
+            raise ValueError(f"ensemble: expected at least 2 Current members, got {len(members)} "
+                             f"({', '.join(sorted({type(c).__name__ for c in members}))})")
+        if members and len({(c.kind, c.fn) for c in members}) != 1:
+            raise ValueError("ensemble: expected members of one current kind (one field function), got "
+                             + ", ".join(sorted({c.kind for c in members})))
+        object.__setattr__(self, "ensemble", members)
+        if self.robust is None:
+            return
+        if self.robust not in ROBUST_MODES:
+            raise ValueError(f"robust: expected one of {ROBUST_MODES} or None, got {self.robust!r}")
+        if not members:
+            raise ValueError(f"robust: a robust plan ({self.robust!r}) needs a forecast ensemble (ensemble = the "
+                             "member currents; in a mission file [current] files = [...] or a file with a "
+                             "member dimension)")
+        if self.objective != "energy":
+            raise ValueError(f"robust: a robust plan is a minimum-energy plan at T; got objective {self.objective!r}")
+        if self.waypoints:
+            raise ValueError("robust: a robust plan of a way-point mission is not supported; plan it without "
+                             "way-points")
+
+    def _check_communication(self):
+        """Links of vehicles that exist, and already in range where they must hold at t = 0 and T."""
+        comm = self.communication
+        if comm is None:
+            return
+        if not isinstance(comm, Communication):
+            raise ValueError(f"communication: expected a Communication, got {type(comm).__name__}")
+        V = len(self.vehicles)
+        if self.waypoints:
+            raise ValueError("communication: way-point missions keep no communication links (yet)")
+        if comm.graph in ("connected", "pairs") and V < 2:
+            raise ValueError(f"communication graph: {comm.graph!r} links vehicles; the mission has one")
+        for what, links in (("pairs", comm.pairs), ("tree", comm.tree)):
+            for k, (i, j) in enumerate(links):
+                if j >= V:
+                    raise ValueError(f"communication {what}[{k}]: vehicle {j} does not exist ({V} vehicles, from 0)")
+        if comm.tree and len(set(comm.tree)) != V - 1:
+            raise ValueError(f"communication tree: expected {V - 1} different links for {V} vehicles, "
+                             f"got {len(set(comm.tree))}")
+        R = comm.range_m
+        for what, t in (("start", 0.0), ("goal", self.T)):
+            if t is None or not comm.holds_at(t):
+                continue
+            pts = np.array([getattr(v, what)[:2] for v in self.vehicles])
+            if comm.graph == "pairs":
+                for i, j in comm.pairs:
+                    d = float(np.hypot(*(pts[i] - pts[j])))
+                    if d > R:
+                        raise ValueError(f"vehicles {i} and {j}: {what}s are {d:.4g} m apart, beyond the "
+                                         f"communication range_m {R:g} m")
+            elif comm.graph == "connected":
+                d = np.linalg.norm(pts[:, None] - pts[None, :], axis=-1)
+                seen, todo = {0}, [0]
+                while todo:
+                    i = todo.pop()
+                    for j in np.flatnonzero(d[i] <= R):
+                        if int(j) not in seen:
+                            seen.add(int(j)), todo.append(int(j))
+                if len(seen) < V:
+                    raise ValueError(f"communication: the vehicles' {what}s are not connected within range_m "
+                                     f"{R:g} m (vehicle {min(set(range(V)) - seen)} is out of reach at t = {t:g} s)")
+            else:
+                for i in range(V):
+                    d = min(float(np.hypot(*(pts[i] - vs.position(t)))) for vs in comm.vessels)
+                    if d > R:
+                        raise ValueError(f"vehicle {i} {what}: {d:.4g} m from the nearest support vessel at "
+                                         f"t = {t:g} s, beyond the communication range_m {R:g} m")
 
     @property
     def land_safety(self) -> float:

@@ -423,7 +423,9 @@ def _read_dataset(ds, path, u, v, depth, time_origin, geo):
     elif depth is not None:
         raise FieldFileError(path, f"depth = {depth:g} given but {u!r} has no depth axis")
     if extra:
-        raise FieldFileError(path, f"{u!r} has dimensions {tuple(U.dims)}: cannot use {sorted(extra)}")
+        hint = ("; an ensemble's member dimension: read it with [current] ensemble_dim (pronto_jax.ocean.ensemble)"
+                if extra & {"member", "realization", "number"} else "")
+        raise FieldFileError(path, f"{u!r} has dimensions {tuple(U.dims)}: cannot use {sorted(extra)}{hint}")
     if set(Vv.dims) != set(U.dims):
         raise FieldFileError(path, f"{u!r} and {v!r} have different dimensions ({U.dims} and {Vv.dims})")
     U, Vv = U.transpose(latn, lonn, tname), Vv.transpose(latn, lonn, tname)

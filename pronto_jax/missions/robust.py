@@ -1,0 +1,488 @@
+"""Robust plans over a forecast ensemble: one reference whose closed-loop flight holds in every member.
+
+A forecast ensemble is a set of equally likely currents (members, :mod:`pronto_jax.ocean.ensemble`);
+a plan made on their mean and flown in one of them misses the goal or cuts into an obstacle.
+A *robust plan* is one reference, as it is flown: the inputs ``U_k``, the reference states ``α_k``
+and the feedback gains ``K(t)`` of the law
+
+    u_i(t) = U_k + K(t) (α(t) − x_i(t))   on [t_k, t_{k+1})
+
+and it is made against every member at once.  The members are stacked copies of the vehicle
+that share the plan's inputs and gains, an augmented state (DESIGN.md, "Uncertain currents"):
+
+    Z = (α, x_1, …, x_M[, e_1, …, e_M]),   α̇ = f(α, U, t; mean current),
+    ẋ_i = f(x_i, U + K(t) (α − x_i), t; member i),   ė_i = l(x_i, u_i, t)   ("worst" only)
+
+one :class:`~pronto_jax.core.problem.Problem` of ``n (M + 1)`` states and the plan's ``m``
+inputs, solved by the same PRONTO loop (one compiled program; the members' currents are one
+stacked pytree evaluated with one ``vmap``).  Within a Runge-Kutta step the members feel the
+feedback on the stage values of α and x_i, i.e. continuous feedback on the reference's own
+zero-order-hold motion, which is what :func:`fly` integrates (α the cubic Hermite curve of the
+grid states, as :func:`pronto_jax.core.verify.resimulate` does with ``reference="hermite"``).
+
+Why stacked copies and not a scenario tree: the members are not revealed along the way (the
+vehicle does not learn which member is true and re-plan: that is :mod:`pronto_jax.app.replan`'s
+job), so every member flies the same law from the same start and there is no branching to
+represent; the tree would be M parallel branches, which is this augmented state.
+
+Objective: ``robust = "mean"``: the mean over members of the mission's cost
+``Σ_k h l(x_i, u_i) + m(x_i(T))``; ``"worst"``: a smooth maximum of the members' costs,
+``τ log((1/M) Σ_i exp(J_i / τ))`` (between the mean and the maximum, within ``τ log M`` of the
+maximum), the J_i carried as the extra states e_i.  Both add the terminal cost of the
+reference α (the plan ends at the goal in the mean current too).  Constraints: the mission's
+(propeller limits on each member's own commanded input, obstacles, land, separation) for the
+reference and every member, and every member's final pose within the goal tolerance (terminal
+constraints, ``POSITION_TOL_M − 0.1`` m and ``HEADING_TOL_DEG − 1``°, a margin for the
+continuous flight).
+
+The gains ``K`` are the regulator of the plan made on the ensemble mean (the law that plan is
+flown with, :class:`~pronto_jax.core.solution.Solution`'s ``K``), linear in t between grid
+times, and held in the robust solve: data, like the members' currents.  The mean-field plan,
+flown in each member under its own law, is the comparison :func:`solve_robust` reports.
+
+A mission without an ensemble never reaches this module: its program is the one it was.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pronto_jax.core.options import Options
+from pronto_jax.core.problem import Problem
+from pronto_jax.vehicles import medusa
+from pronto_jax.missions import build, multistart, plan
+from pronto_jax.missions.plan import HEADING_TOL_DEG, POSITION_TOL_M
+from pronto_jax.missions.spec import ROBUST_MODES, Mission
+
+NX, NU = build.NX, build.NU
+#: Metres and degrees inside the goal tolerance that the members' terminal constraints keep.
+TOLERANCE_MARGIN = (0.1, 1.0)
+#: The smooth worst's temperature τ, as a fraction of the members' mean cost on the mean-field plan.
+DEFAULT_TEMPERATURE = 0.02
+
+
+def gain_at(t, p):
+    """The plan's feedback gain ``K(t) (m, n)``: linear in t between the grid gains ``p["gain"] (N+1, m, n)``."""
+    G = p["gain"]
+    N = G.shape[0] - 1
+    s = t / p["gain_h"]
+    k = jnp.clip(jnp.floor(s), 0, N - 1)
+    w = jnp.clip(s - k, 0.0, 1.0)
+    k = k.astype(jnp.int32)
+    return (1.0 - w) * G[k] + w * G[k + 1]
+
+
+@functools.lru_cache(maxsize=None)
+def robust_functions(structure: build.Structure, M: int, mode: str):
+    """``(f, l, m, c, g, hockey)`` of the ensemble problem of a mission structure with ``M`` members.
+
+    State ``Z = (x_ref (n), x_1 … x_M (n each)[, e_1 … e_M])``, input ``U`` (the plan's inputs,
+    shared).  The reference flies the ensemble mean current under ``U``; member i flies its
+    own current under the plan's feedback law ``U_i = U + K(t) (x_ref − x_i)``."""
+    f, l, m, c, hockey = build.functions(structure)
+    V = structure.n_vehicles
+    n, mu = NX * V, NU * V
+    g = build.terminal_constraints(V)
+    worst = mode == "worst"
+
+    def split(Z):
+        return Z[:n], Z[n:n * (M + 1)].reshape(M, n)
+
+    def inputs(xr, xs, U, t, p):
+        K = gain_at(t, p)
+        return U[None, :] + (xr[None, :] - xs) @ K.T  # (M, mu)
+
+    def with_current(p, cur):
+        q = dict(p)
+        q["current"] = cur
+        return q
+
+    def F(Z, U, t, p):
+        xr, xs = split(Z)
+        Us = inputs(xr, xs, U, t, p)
+        dr = f(xr, U, t, p)
+        dm = jax.vmap(lambda x, u, cur: f(x, u, t, with_current(p, cur)))(xs, Us, p["members"])
+        parts = [dr, dm.reshape(-1)]
+        if worst:
+            parts.append(jax.vmap(lambda x, u: l(x, u, t, p))(xs, Us))
+        return jnp.concatenate(parts)
+
+    def L(Z, U, t, p):
+        if worst:
+            return jnp.zeros(())
+        xr, xs = split(Z)
+        Us = inputs(xr, xs, U, t, p)
+        return jnp.mean(jax.vmap(lambda x, u: l(x, u, t, p))(xs, Us))
+
+    def Mterm(Z, p):
+        xr, xs = split(Z)
+        mi = jax.vmap(lambda x: m(x, p))(xs)
+        if worst:
+            tau = p["temperature"]
+            ji = (Z[n * (M + 1):] + mi) / tau
+            top = jnp.max(ji)
+            smooth = tau * (top + jnp.log(jnp.mean(jnp.exp(ji - top))))
+        else:
+            smooth = jnp.mean(mi)
+        return smooth + m(xr, p)
+
+    def C(Z, U, t, p):
+        xr, xs = split(Z)
+        Us = inputs(xr, xs, U, t, p)
+        cm = jax.vmap(lambda x, u, cur: c(x, u, t, with_current(p, cur)))(xs, Us, p["members"])
+        return jnp.concatenate([c(xr, U, t, p), cm.reshape(-1)])
+
+    def G(Z, p):
+        xr, xs = split(Z)
+        return jnp.concatenate([g(xr, p), jax.vmap(lambda x: g(x, p))(xs).reshape(-1)])
+
+    return F, L, Mterm, C, G, tuple(hockey) * (M + 1)
+
+
+def stack_members(currents):
+    """The members' current params stacked along a leading axis (one pytree)."""
+    return jax.tree.map(lambda *a: jnp.stack([jnp.asarray(v) for v in a]), *[c.params for c in currents])
+
+
+def robust_problem(mission, members, ref_x, ref_u, gains, *, mode="mean", temperature=1.0,
+                   tol_margin=TOLERANCE_MARGIN):
+    """The ensemble problem of ``mission`` (its ``current`` the ensemble mean) for the member
+    currents ``members`` and the feedback gains ``gains (N, m, n)`` (held: data), and its guess
+    (the reference ``ref_x (N+1, n)``, ``ref_u (N, m)`` for α and every member).  ``temperature``:
+    τ of the smooth worst (in the cost's units, kJ for the energy)."""
+    if mode not in ROBUST_MODES:
+        raise ValueError(f"robust: expected one of {ROBUST_MODES}, got {mode!r}")
+    M = len(members)
+    st = build.structure_of(mission)
+    F, L, Mt, C, G, hockey = robust_functions(st, M, mode)
+    base = build.build_problem(mission)
+    p = dict(base.params)
+    p["members"] = stack_members(members)
+    K = jnp.asarray(gains)
+    p["gain"] = jnp.concatenate([K, K[-1:]], axis=0)
+    p["gain_h"] = jnp.asarray(float(mission.T) / mission.N)
+    p["tol_pos"] = jnp.asarray(POSITION_TOL_M - tol_margin[0])
+    p["tol_head"] = jnp.asarray(math.radians(HEADING_TOL_DEG - tol_margin[1]))
+    if mode == "worst":
+        p["temperature"] = jnp.asarray(float(temperature))
+    x0 = np.tile(np.asarray(base.x0), M + 1)
+    if mode == "worst":
+        x0 = np.concatenate([x0, np.zeros(M)])
+    prob = Problem(F, L, Mt, x0, base.T, base.N, p, constraints=C, n_inputs=base.n_inputs,
+                   hockey_stick=hockey, terminal_constraints=G)
+    gx = np.tile(np.asarray(ref_x), (1, M + 1))
+    if mode == "worst":
+        gx = np.concatenate([gx, np.zeros((gx.shape[0], M))], axis=1)
+    return prob, (jnp.asarray(gx), jnp.asarray(ref_u))
+
+
+def robust_options(mission, M, mode, **kw):
+    """The mission's solver options for the augmented state (its regulator weights on every copy)."""
+    tun = mission.tuning
+    V = mission.n_vehicles
+    q = tuple(float(v) for v in tun.Q_r) * (V * (M + 1)) + ((1.0,) * M if mode == "worst" else ())
+    return Options(Q_r=q, R_r=tun.R_r, P_r1=q, eps_start=tun.eps_start, eps_end=tun.eps_end,
+                   delta_start=tun.delta_start, delta_end=tun.delta_end, barrier_stages=tun.barrier_stages,
+                   max_iter=tun.max_iter, **kw)
+
+
+# -- flights --------------------------------------------------------------------------------------
+def _hermite(s, h, x0, x1, f0, f1):
+    """The cubic Hermite interpolant on one interval at ``s = (t − t_k) / h`` (end values, end slopes)."""
+    s2, s3 = s * s, s * s * s
+    return ((2 * s3 - 3 * s2 + 1) * x0 + (s3 - 2 * s2 + s) * h * f0
+            + (-2 * s3 + 3 * s2) * x1 + (s3 - s2) * h * f1)
+
+
+def _fly_one(f, p, cur, T, xr, U, G, lo, hi, samples):
+    """Fly one member ``cur`` under the plan's law ``u = sat(U_k + K(t) (α(t) − x))`` from ``xr[0]``:
+    α the cubic Hermite curve of the reference states ``xr (N+1, n)`` (end slopes the mean-field
+    dynamics under ``U_k``), ``K(t)`` linear between the grid gains; adaptive Tsit5 stopping at the grid."""
+    import diffrax
+
+    N = U.shape[0]
+    n = xr.shape[1]
+    h = T / N
+    tg = jnp.linspace(0.0, 1.0, N + 1) * T
+    pm = dict(p)
+    pm["current"] = cur
+    f0 = jax.vmap(f, (0, 0, 0, None))(xr[:-1], U, tg[:-1], p)
+    f1 = jax.vmap(f, (0, 0, 0, None))(xr[1:], U, tg[1:], p)
+    gp = dict(gain=G, gain_h=h)
+
+    def law(k, t, x):
+        a = _hermite((t - tg[k]) / h, h, xr[k], xr[k + 1], f0[k], f1[k])
+        return U[k] + gain_at(t, gp) @ (a - x)
+
+    V = n // NX
+
+    def field(t, y, args):
+        k = jnp.clip(jnp.searchsorted(tg, t, side="left") - 1, 0, N - 1)
+        x = y[:n]
+        u = jnp.clip(law(k, t, x), lo, hi)
+        power = jnp.sum(jax.vmap(medusa.power)(u.reshape(V, NU), p["vehicles"]))
+        return jnp.concatenate([f(x, u, t, pm), (power / 3600.0)[None]])
+
+    ts = jnp.linspace(0.0, 1.0, N * samples + 1) * T
+    ctrl = diffrax.ClipStepSizeController(diffrax.PIDController(rtol=1e-8, atol=1e-8), jump_ts=tg[1:-1])
+    sol = diffrax.diffeqsolve(diffrax.ODETerm(field), diffrax.Tsit5(), t0=0.0, t1=T, dt0=h / samples,
+                              y0=jnp.concatenate([xr[0], jnp.zeros(1)]), saveat=diffrax.SaveAt(ts=ts),
+                              stepsize_controller=ctrl, max_steps=16 * N * samples + 4096, throw=False)
+    ys = sol.ys
+    ks = jnp.clip(jnp.searchsorted(tg, ts, side="right") - 1, 0, N - 1)
+    u_cmd = jax.vmap(law)(ks, ts, ys[:, :n])
+    ok = (sol.result == diffrax.RESULTS.successful) & jnp.all(jnp.isfinite(ys))
+    return ts, ys[:, :n], u_cmd, ys[-1, -1], ok
+
+
+@functools.partial(jax.jit, static_argnames=("f", "samples"))
+def _fly_members(f, p, members, T, xr, U, G, lo, hi, *, samples):
+    return jax.vmap(lambda cur: _fly_one(f, p, cur, T, xr, U, G, lo, hi, samples))(members)
+
+
+def fly(mission, members, xr, U, gains, *, samples=4):
+    """Fly the plan (reference states ``xr (N+1, n)``, inputs ``U (N, m)``, gains ``(N, m, n)``) in every
+    member current of ``members``; a dict of host arrays (``x (M, S, n)``, commanded ``u (M, S, m)``)."""
+    st = build.structure_of(mission)
+    f = build.functions(st)[0]
+    base = build.build_problem(mission)
+    p = base.params
+    vp = p["vehicles"]
+    lo, hi = jnp.repeat(vp.n_min, NU), jnp.repeat(vp.n_max, NU)
+    K = jnp.asarray(gains)
+    G = jnp.concatenate([K, K[-1:]], axis=0)
+    ts, xs, us, e, ok = _fly_members(f, p, stack_members(members), base.T, jnp.asarray(xr), jnp.asarray(U), G,
+                                     lo, hi, samples=samples)
+    return dict(t=np.asarray(ts[0]), x=np.asarray(xs), u=np.asarray(us), energy_wh=np.asarray(e), ok=np.asarray(ok))
+
+
+#: rps by which a commanded propeller speed may pass its limits in a flight and still count as held
+#: (the plan holds them on the grid; between grid points the continuous law may overshoot by this).
+RPS_TOL = 0.05
+
+
+def member_outcomes(mission, flight):
+    """Per member of a flight (:func:`fly`): energy (Wh), terminal position (m) and heading (deg)
+    errors, the smallest obstacle clearance beyond the safety circle and land clearance beyond
+    land_safety (m, true distances, no plan margin), the vehicles' separation beyond D_v, the
+    commanded propeller speeds' range, and ``valid``: the flight finished, within the goal
+    tolerances, every clearance >= 0 and the propeller limits held (within :data:`RPS_TOL`)."""
+    V = mission.n_vehicles
+    base = build.build_problem(mission)
+    p = base.params
+    st = build.structure_of(mission)
+    t = flight["t"]
+    goal = np.array([v.goal for v in mission.vehicles])
+    lo = np.repeat([v.params.n_min for v in mission.vehicles], NU)
+    hi = np.repeat([v.params.n_max for v in mission.vehicles], NU)
+    out = []
+    for i in range(flight["x"].shape[0]):
+        x = flight["x"][i].reshape(-1, V, NX)
+        pos = x[..., :2]
+        err = np.hypot(*(x[-1, :, :2] - goal[:, :2]).T)
+        d = x[-1, :, medusa.IPSI] - goal[:, 2]
+        head = np.abs(np.rad2deg(np.arctan2(np.sin(d), np.cos(d))))
+        clear = None
+        if mission.obstacles:
+            clear = math.inf
+            for o in mission.obstacles:
+                c = o.position(t)
+                dd = np.hypot(pos[..., 0] - c[:, None, 0], pos[..., 1] - c[:, None, 1]) - o.clearance_radius
+                clear = min(clear, float(dd.min()))
+        land = None
+        field = mission.current.field
+        if field is not None and field.has_land:
+            from pronto_jax.ocean.fields import land_distance
+            land = float(np.min(np.asarray(land_distance(pos[..., 0], pos[..., 1], p["current"])))) - mission.land_safety
+        sep = None
+        if V > 1 and mission.vehicle_distance is not None:
+            sep = min(float(np.min(np.hypot(*(pos[:, a] - pos[:, b]).T))) for a, b in build.pairs(V)) \
+                - mission.vehicle_distance
+        rps = flight["u"][i]  # the commanded (unsaturated) propeller speeds
+        props = bool(np.all(rps >= lo - RPS_TOL) and np.all(rps <= hi + RPS_TOL))
+        valid = bool(flight["ok"][i] and np.all(err <= POSITION_TOL_M) and np.all(head <= HEADING_TOL_DEG)
+                     and (clear is None or clear >= 0) and (land is None or land >= 0) and (sep is None or sep >= 0)
+                     and props)
+        out.append(dict(member=i, energy_wh=float(flight["energy_wh"][i]), terminal_position_error_m=float(err.max()),
+                        terminal_heading_error_deg=float(head.max()), min_obstacle_clearance_m=clear,
+                        min_land_clearance_m=land, min_vehicle_separation_margin_m=sep,
+                        rps_min=float(rps.min()), rps_max=float(rps.max()), propeller_limits_held=props,
+                        valid=valid))
+    return out
+
+
+# -- energy of the members on the grid (differentiable) ----------------------------------------------
+def member_energy_wh(problem, x, u):
+    """Each member's energy ``(M,)`` Wh on the grid of a robust plan ``x (N+1, n_aug)``, ``u (N, m)``:
+    ``Σ_k h P(U_i,k) / 3600`` with ``U_i,k = u_k + K(t_k) (x_ref,k − x_i,k)`` (pure JAX)."""
+    p = problem.params
+    n = p["gain"].shape[2]
+    M = jax.tree.leaves(p["members"])[0].shape[0]
+    N = u.shape[0]
+    h = problem.T / N
+    tk = jnp.arange(N) * h
+    xr = x[:-1, :n]
+    xs = x[:-1, n:n * (M + 1)].reshape(N, M, n)
+    K = jax.vmap(lambda t: gain_at(t, p))(tk)  # (N, m, n)
+    U = u[:, None, :] + jnp.einsum("kmn,kin->kim", K, xr[:, None, :] - xs)  # (N, M, m)
+    V = n // NX
+    P = jax.vmap(jax.vmap(lambda uu: jnp.sum(jax.vmap(medusa.power)(uu.reshape(V, NU), p["vehicles"]))))(U)
+    return h * jnp.sum(P, axis=0) / 3600.0
+
+
+# -- the robust plan -------------------------------------------------------------------------------
+_PROGRAMS: dict = {}
+
+
+def _program(problem, guess, options):
+    """The compiled robust solve for these shapes (kept for the process), and its compile seconds."""
+    from pronto_jax.core.solver import solve
+
+    leaves, tree = jax.tree.flatten((problem, guess))
+    key = (tree, tuple((np.shape(a), str(jnp.result_type(a))) for a in leaves), options)
+    if key in _PROGRAMS:
+        return _PROGRAMS[key], 0.0
+    t0 = time.perf_counter()
+    exe = jax.jit(lambda p, g: solve(p, g, options=options)).lower(problem, guess).compile()
+    _PROGRAMS[key] = exe
+    return exe, time.perf_counter() - t0
+
+
+def _outcome_summary(outs):
+    clear = [o["min_obstacle_clearance_m"] for o in outs if o["min_obstacle_clearance_m"] is not None]
+    land = [o["min_land_clearance_m"] for o in outs if o["min_land_clearance_m"] is not None]
+    return dict(members=outs, mean_energy_wh=float(np.mean([o["energy_wh"] for o in outs])),
+                worst_energy_wh=float(np.max([o["energy_wh"] for o in outs])),
+                worst_terminal_position_error_m=float(np.max([o["terminal_position_error_m"] for o in outs])),
+                worst_terminal_heading_error_deg=float(np.max([o["terminal_heading_error_deg"] for o in outs])),
+                worst_min_obstacle_clearance_m=float(np.min(clear)) if clear else None,
+                worst_min_land_clearance_m=float(np.min(land)) if land else None,
+                members_valid=int(sum(o["valid"] for o in outs)))
+
+
+@dataclasses.dataclass
+class RobustResult:
+    """A robust plan over a forecast ensemble, and the plan made on the ensemble mean beside it.
+
+    ``reference``: the robust plan as flown in the ensemble mean (a verified
+    :class:`~pronto_jax.missions.plan.MissionResult`: its states are the plan's reference ``α``,
+    its inputs ``U``); ``gains (N, m, n)`` the feedback law's gains (the mean-field plan's
+    regulator, held in the robust solve); ``mean_field``: the plan made on the ensemble mean;
+    ``flights`` / ``outcomes``: ``{"robust": …, "mean_field": …}`` the closed-loop flights of
+    each plan in every member (``t (S,)``, ``x (M, S, n)``, commanded ``u (M, S, m)``,
+    ``energy_wh (M,)``) and their per-member outcomes; ``solution``: the robust solve (the
+    augmented state)."""
+
+    mission: object
+    mode: str
+    reference: object
+    mean_field: object
+    gains: np.ndarray
+    solution: object
+    flights: dict
+    outcomes: dict
+    compile_seconds: float
+    solve_seconds: float
+    mean_field_seconds: float
+
+    @property
+    def status(self) -> str:
+        return self.solution.status_name
+
+    @property
+    def valid(self) -> bool:
+        """Converged, and every member's flight holds every constraint and reaches the goal."""
+        return bool(self.solution.converged) and all(o["valid"] for o in self.outcomes["robust"])
+
+    @property
+    def message(self) -> str:
+        if not bool(self.solution.converged):
+            return f"not valid: the robust solve did not converge ({self.status})"
+        bad = [o["member"] for o in self.outcomes["robust"] if not o["valid"]]
+        if bad:
+            return f"not valid: the plan fails in member(s) {', '.join(map(str, bad))}"
+        return f"valid in all {len(self.outcomes['robust'])} members"
+
+    def summary(self) -> dict:
+        s = dict(self.reference.summary())
+        rob = _outcome_summary(self.outcomes["robust"])
+        mf = _outcome_summary(self.outcomes["mean_field"])
+        s.update(rob)
+        s.update(robust=self.mode, n_members=len(rob["members"]), valid=self.valid, message=self.message,
+                 status=self.status, converged=bool(self.solution.converged),
+                 iterations=int(self.solution.iterations), compile_seconds=float(self.compile_seconds),
+                 solve_seconds=float(self.solve_seconds), mean_field_solve_seconds=float(self.mean_field_seconds),
+                 reference_energy_wh=float(self.reference.total_energy_wh),
+                 mean_field=dict(mf, plan_energy_wh=float(self.mean_field.total_energy_wh),
+                                 valid_in_every_member=mf["members_valid"] == len(mf["members"])),
+                 price_mean_energy_wh=rob["mean_energy_wh"] - mf["mean_energy_wh"])
+        return s
+
+
+def solve_robust(mission: Mission, mode: Optional[str] = None, *, starts: Optional[int] = None,
+                 temperature: float = DEFAULT_TEMPERATURE, samples: int = 4) -> RobustResult:
+    """The robust plan of ``mission`` over its ``ensemble`` (``mode``: default ``mission.robust``,
+    else "mean"), with the plan made on the ensemble mean and both flown in every member.
+
+    1. the plan ``pronto-jax solve`` makes of the mean current (``starts``: its multi-start);
+    2. the robust problem (:func:`robust_problem`) with that plan's gains, solved from that plan;
+    3. both plans flown in every member under their law (:func:`fly`), measured (:func:`member_outcomes`).
+
+    ``temperature``: the smooth worst's τ as a fraction of the members' mean cost on the mean-field
+    plan.  Raises ValueError naming the argument for a mission without an ensemble.
+    """
+    if not isinstance(mission, Mission):
+        raise ValueError(f"mission: expected a Mission, got {type(mission).__name__}")
+    mode = mode or mission.robust or "mean"
+    if mode not in ROBUST_MODES:
+        raise ValueError(f"mode: expected one of {ROBUST_MODES}, got {mode!r}")
+    if not mission.ensemble:
+        raise ValueError("mission: a robust plan needs a forecast ensemble (Mission.ensemble, or in a mission "
+                         "file [current] files = [...] or a file with a member dimension)")
+    if mission.objective != "energy" or mission.waypoints:
+        raise ValueError("mission: a robust plan is a minimum-energy plan at T without way-points")
+    if not (isinstance(temperature, (int, float)) and math.isfinite(temperature) and temperature > 0):
+        raise ValueError(f"temperature: expected a number > 0, got {temperature!r}")
+    members = tuple(mission.ensemble)
+    M = len(members)
+    plain = mission.replace(ensemble=(), robust=None)
+    build.check_memory(plain, batch=M + 1)
+    t0 = time.perf_counter()
+    if multistart.applies(plain, starts):
+        mf = multistart.solve_energy(plain, starts=starts)
+    else:
+        mf = plan.solve_energy(plain)
+    mf_seconds = time.perf_counter() - t0
+    sol = mf.solution
+    K = np.asarray(sol.K)
+    n = NX * plain.n_vehicles
+    flights = {"mean_field": fly(plain, members, sol.x, sol.u, K, samples=samples)}
+    outcomes = {"mean_field": member_outcomes(plain, flights["mean_field"])}
+    tau = 1.0
+    if mode == "worst":  # τ relative to the members' costs (kJ of energy-weighted power, and the goal)
+        w = float(plain.tuning.energy_weight)
+        tau = temperature * max(w * 3.6 * float(np.mean([o["energy_wh"] for o in outcomes["mean_field"]])), 1e-6)
+    prob, guess = robust_problem(plain, members, sol.x, sol.u, K, mode=mode, temperature=tau)
+    opts = robust_options(plain, M, mode)
+    exe, compile_s = _program(prob, guess, opts)
+    t1 = time.perf_counter()
+    rs = exe(prob, guess)
+    jax.block_until_ready(rs)
+    solve_s = time.perf_counter() - t1
+    ref = dataclasses.replace(rs, x=rs.x[:, :n], K=jnp.asarray(K))
+    base = build.build_problem(plain)
+    structure = build.structure_of(plain)
+    resim, metrics = plan._check(structure, base, ref)
+    reference = plan._result(plain, "energy", float(plain.T), ref, resim, metrics, timing=(compile_s, solve_s))
+    flights["robust"] = fly(plain, members, np.asarray(rs.x[:, :n]), np.asarray(rs.u), K, samples=samples)
+    outcomes["robust"] = member_outcomes(plain, flights["robust"])
+    return RobustResult(mission=mission, mode=mode, reference=reference, mean_field=mf, gains=K, solution=rs,
+                        flights=flights, outcomes=outcomes, compile_seconds=compile_s, solve_seconds=solve_s,
+                        mean_field_seconds=mf_seconds)

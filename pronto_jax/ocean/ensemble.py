@@ -1,0 +1,153 @@
+"""Forecast ensembles: several equally likely gridded currents (members) of one sea.
+
+Ocean centres publish ensemble forecasts as one file with a member dimension (Copernicus
+Marine and ECMWF name it ``member``, ``realization`` or ``number``) or as one file per member.
+:func:`load_ensemble` reads either into a :class:`Ensemble` of :class:`~pronto_jax.ocean.fields.OceanField`
+members on one grid (the same axes and times; a member that differs is refused, naming the
+file); :func:`ensemble_mean` is the field a deterministic planner uses (the mean of the
+members' velocities at every node, land where any member has land).
+
+The members' JAX data stack along a leading axis (:meth:`Ensemble.stacked`): one pytree of
+``M`` interpolators of one shape, so the robust planner (:mod:`pronto_jax.missions.robust`)
+evaluates every member's current with one ``vmap``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pronto_jax.ocean import fields
+from pronto_jax.ocean.fields import FieldFileError, OceanField
+
+__all__ = ["MEMBER_DIMS", "Ensemble", "load_ensemble", "ensemble_mean", "member_dim_of"]
+
+#: Names of an ensemble's member dimension, tried in order (CF / Copernicus, ECMWF GRIB-to-NetCDF).
+MEMBER_DIMS = ("member", "realization", "number")
+
+
+@dataclasses.dataclass(eq=False)
+class Ensemble:
+    """The members (:class:`OceanField`, one grid) of a forecast ensemble and where they came from;
+    ``file_keys`` the ``[current]`` keys they were read with (to write a mission back)."""
+
+    members: tuple
+    source: str = "<arrays>"
+    file_keys: Optional[dict] = None
+
+    def __post_init__(self):
+        members = tuple(self.members)
+        if len(members) < 2:
+            raise ValueError(f"members: expected at least 2 ensemble members, got {len(members)}")
+        if not all(isinstance(m, OceanField) for m in members):
+            raise ValueError("members: expected OceanField members (pronto_jax.ocean.fields)")
+        first = members[0]
+        for i, m in enumerate(members[1:], start=1):
+            for axis in ("x", "y", "t"):
+                a, b = getattr(first, axis), getattr(m, axis)
+                if a.shape != b.shape or not np.allclose(a, b, rtol=0, atol=1e-6 * max(1.0, float(np.abs(a).max()))):
+                    raise ValueError(f"members: member {i} ({m.source}) is on another grid than member 0 "
+                                     f"({first.source}): its {axis} axis differs")
+        self.members = members
+        self._mean = None
+
+    def __len__(self):
+        return len(self.members)
+
+    @property
+    def mean(self) -> OceanField:
+        """The ensemble mean field (:func:`ensemble_mean`), built once."""
+        if self._mean is None:
+            self._mean = ensemble_mean(self.members, source=f"mean of {self.source}")
+            self._mean.file_keys = self.file_keys
+        return self._mean
+
+    def currents(self):
+        """Each member's :class:`~pronto_jax.ocean.currents.Current` (kind ``"grid"``)."""
+        return tuple(m.current() for m in self.members)
+
+    def stacked(self):
+        """The members' :class:`~pronto_jax.ocean.fields.GridParams` stacked along a leading axis (M, ...)."""
+        return jax.tree.map(lambda *a: jnp.stack([jnp.asarray(v) for v in a]), *[m.params() for m in self.members])
+
+
+def ensemble_mean(members: Sequence[OceanField], *, source: str = "ensemble mean") -> OceanField:
+    """The mean of the members' velocities at every grid node and time; land (NaN) where any member
+    has land.  The members must share their grid (as :class:`Ensemble` checks)."""
+    members = tuple(members)
+    u = np.mean([m.u for m in members], axis=0)
+    v = np.mean([m.v for m in members], axis=0)
+    land = np.any([m.land for m in members], axis=0)
+    u = np.where(land[:, :, None], np.nan, u)
+    v = np.where(land[:, :, None], np.nan, v)
+    m0 = members[0]
+    t = m0.t[:1] if m0.steady else m0.t
+    if m0.steady:
+        u, v = u[:, :, :1], v[:, :, :1]
+    return fields.from_arrays(m0.x, m0.y, t, u, v, source=source, lat=m0.lat, lon=m0.lon,
+                              time_origin=m0.time_origin)
+
+
+def member_dim_of(path, ensemble_dim: Optional[str] = None) -> Optional[str]:
+    """The member dimension of a NetCDF file (``ensemble_dim`` if given, else the first of
+    :data:`MEMBER_DIMS` it has), or None; raises :class:`FieldFileError` if ``ensemble_dim`` is missing."""
+    if os.fspath(path).lower().endswith(".npz"):
+        if ensemble_dim is not None:
+            raise FieldFileError(path, "ensemble_dim applies to NetCDF files; give an NPZ ensemble as files = [...]")
+        return None
+    ds = fields._open_netcdf(os.fspath(path))
+    try:
+        dims = list(ds.dims)
+    finally:
+        ds.close()
+    if ensemble_dim is not None:
+        if ensemble_dim not in dims:
+            raise FieldFileError(path, f"no dimension {ensemble_dim!r} (ensemble_dim); its dimensions: "
+                                       f"{', '.join(dims)}")
+        return ensemble_dim
+    return next((d for d in MEMBER_DIMS if d in dims), None)
+
+
+def load_ensemble(paths, *, ensemble_dim: Optional[str] = None, u: Optional[str] = None, v: Optional[str] = None,
+                  depth: Optional[float] = None, time_origin: Optional[str] = None, geo=None) -> Ensemble:
+    """Read a forecast ensemble: one NetCDF file with a member dimension (``ensemble_dim``, default
+    the first of :data:`MEMBER_DIMS` it has), or a list of files, one member each (NetCDF or NPZ,
+    read as :func:`~pronto_jax.ocean.fields.load_field` reads one).  The other arguments are
+    :func:`~pronto_jax.ocean.fields.load_field`'s.  Raises :class:`FieldFileError` naming the file."""
+    kw = dict(u=u, v=v, depth=depth, time_origin=time_origin, geo=geo)
+    if isinstance(paths, (str, os.PathLike)):
+        path = os.fspath(paths)
+        if not os.path.exists(path):
+            raise FieldFileError(path, "no such file")
+        dim = member_dim_of(path, ensemble_dim)
+        if dim is None:
+            raise FieldFileError(path, f"no member dimension ({', '.join(MEMBER_DIMS)}): one file of an "
+                                       "ensemble needs one, or give the members as files = [...]")
+        ds = fields._open_netcdf(path)
+        try:
+            count = int(ds.sizes[dim])
+            members = []
+            for i in range(count):
+                f = fields._read_dataset(ds.isel({dim: i}), path, u, v, depth, time_origin, geo)
+                f.source = f"{path}[{dim}={i}]"
+                members.append(f)
+        finally:
+            ds.close()
+        try:
+            return Ensemble(tuple(members), source=path)
+        except ValueError as err:
+            raise FieldFileError(path, str(err)) from None
+    paths = [os.fspath(p) for p in paths]
+    if len(paths) < 2:
+        raise FieldFileError(paths[0] if paths else "files", "an ensemble needs at least 2 member files")
+    if ensemble_dim is not None:
+        raise FieldFileError(paths[0], "ensemble_dim applies to one file with a member dimension, not to files = [...]")
+    members = [fields.load_field(p, **kw) for p in paths]
+    try:
+        return Ensemble(tuple(members), source=", ".join(paths))
+    except ValueError as err:
+        raise FieldFileError(paths[0], str(err)) from None
