@@ -11,6 +11,11 @@ stacked dynamics are separable by vehicle (``Problem.separable``, :func:`vehicle
 
 obstacle:  ‖p_i − c_o‖² / D_obs² − 1 ≥ 0   (thesis eq. 29), D_obs = radius + safety
 pairs:     ‖p_i − p_j‖² / D_v² − 1 ≥ 0     (thesis eq. 31)
+links:     1 − ‖p_a − p_b‖² / R² ≥ 0       (communication range R, :mod:`.comms`; after the land rows)
+
+Pair culling (``tuning.cull_distance``, :func:`kept_pairs`): a fleet whose guess paths keep some
+pairs far apart constrains only the others, as rows ``S p`` (``params["pair_S"]``, the kept
+pairs padded to :data:`comms.PAIR_BUCKETS`); the structure then holds their row count.
 
 The functions depend only on the mission's *structure* (number of vehicles and
 obstacles, collision constraints, the formation leader, the current function):
@@ -44,6 +49,7 @@ from pronto_jax.core.problem import Problem
 from pronto_jax.runtime import exec_cache, memory
 from pronto_jax.ocean.values import current_at
 from pronto_jax.vehicles import medusa
+from pronto_jax.missions import comms
 from pronto_jax.missions.spec import Mission, formation_places
 
 NX, NU = medusa.N_STATES, medusa.N_INPUTS
@@ -89,6 +95,9 @@ class Structure(NamedTuple):
     current_fn: object
     land: bool = False  # a gridded current with land: keep land_safety off it
     tracks: tuple = ()  # indices of the obstacles that follow a track (the others move at constant velocity)
+    pair_rows: Optional[int] = None  # culled pairs (comms.kept_pairs): separation rows as data; None: every pair
+    link_rows: int = 0  # communication links (comms.links), after the land rows
+    vessels: int = 0  # support vessels the links reach
 
 
 def pairs(V: int):
@@ -106,7 +115,10 @@ def functions(structure: Structure):
     V, O, collide, leader, current_fn = structure[:5]
     land, tracks = structure.land, structure.tracks
     dyn = medusa.make_dynamics(current_fn)
-    P = pairs(V) if collide else []
+    culled = collide and structure.pair_rows is not None  # the kept pairs' rows, selected by data
+    P = pairs(V) if collide and not culled else []
+    n_pairs = structure.pair_rows if culled else len(P)
+    L, K = structure.link_rows, structure.vessels
     pi, pj = np.array([p[0] for p in P], dtype=int), np.array([p[1] for p in P], dtype=int)
     followers = np.array([i for i in range(V) if i != leader], dtype=int)
 
@@ -144,11 +156,15 @@ def functions(structure: Structure):
         if P:
             d = x[pi, :2] - x[pj, :2]
             parts.append(jnp.sum(d * d, axis=-1) / p["D_v"] ** 2 - 1.0)
+        elif n_pairs:
+            parts.append(comms.pair_values(x[:, :2], p, INACTIVE_CONSTRAINT))
         if land:
             parts.append(land_constraint(x[:, :2], p))
+        if L:
+            parts.append(comms.link_values(x[:, :2], t, p, K, INACTIVE_CONSTRAINT))
         return jnp.concatenate(parts)
 
-    hockey = (False,) * (2 * V) + (True,) * (V * O + len(P) + (V if land else 0))
+    hockey = (False,) * (2 * V) + (True,) * (V * O + n_pairs + (V if land else 0) + L)
     try:  # stable names for the executable cache: these closures are fixed by the structure
         tag = f"pronto_jax.missions.build.functions[{exec_cache.describe(structure)}]"
         for fn, name in ((f, "f"), (l, "l"), (m, "m"), (c, "c")):
@@ -220,8 +236,47 @@ def structure_of(mission: Mission, *, pad=None) -> Structure:
     collide = mission.vehicle_distance is not None and mission.n_vehicles > 1
     field = mission.current.field
     tracks = tuple(j for j, o in enumerate(mission.obstacles) if o.track is not None)
+    kept = kept_pairs(mission) if collide else None
+    comm = mission.communication
     return Structure(mission.n_vehicles, obstacle_bucket(len(mission.obstacles), pad), collide, leader,
-                     mission.current.fn, land=field is not None and field.has_land, tracks=tracks)
+                     mission.current.fn, land=field is not None and field.has_land, tracks=tracks,
+                     pair_rows=None if kept is None else comms.pair_bucket(len(kept)),
+                     link_rows=comms.n_links(mission), vessels=len(comm.vessels) if comm is not None else 0)
+
+
+def _memo(mission: Mission, name: str, make):
+    """``make()`` once per mission object (kept on it: a Mission is frozen, and these depend only on
+    its fields; ``Mission.replace`` makes a new object)."""
+    got = mission.__dict__.get(name)
+    if got is None:
+        got = (make(),)
+        object.__setattr__(mission, name, got)
+    return got[0]
+
+
+def guess_paths(mission: Mission):
+    """``(t (K,), positions (K, V, 2))``: the default guess's paths (:func:`comms.guess_paths`,
+    with :func:`lateral_offsets`' bumps, timed with ``mission.T`` or the middle of its bounds)."""
+    def make():
+        starts = np.array([v.start for v in mission.vehicles], dtype=float)
+        goals = np.array([v.goal for v in mission.vehicles], dtype=float)
+        bumps = lateral_offsets(mission, starts, goals, T_ref=comms.reference_T(mission))
+        return comms.guess_paths(mission, bumps)
+    return _memo(mission, "_guess_paths", make)
+
+
+def kept_pairs(mission: Mission):
+    """The vehicle pairs kept as separation constraints (:func:`comms.kept_pairs` on the default
+    guess's paths), or None for every pair."""
+    return _memo(mission, "_kept_pairs", lambda: comms.kept_pairs(mission, guess_paths(mission)))
+
+
+def mission_links(mission: Mission) -> tuple:
+    """The communication links (:class:`comms.Link`) the plan keeps: :func:`comms.links` on the
+    default guess's paths (empty without communication)."""
+    if mission.communication is None:
+        return ()
+    return _memo(mission, "_links", lambda: comms.links(mission, guess_paths(mission)))
 
 
 def stack_params(params_list):
@@ -266,6 +321,11 @@ def mission_params(mission: Mission, *, objective: Optional[str] = None, goals=N
         p["land_scale"] = jnp.asarray(max(np.mean(np.diff(field.x)), np.mean(np.diff(field.y))), dtype=jnp.float64)
     if mission.vehicle_distance is not None and mission.n_vehicles > 1:
         p["D_v"] = jnp.asarray(mission.vehicle_distance + tun.plan_margin, dtype=jnp.float64)
+        kept = kept_pairs(mission)
+        if kept is not None:
+            p.update(comms.pair_params(mission.n_vehicles, kept, comms.pair_bucket(len(kept))))
+    if mission.communication is not None:
+        p.update(comms.link_params(mission, mission_links(mission), tun.plan_margin))
     if mission.formation is not None:
         p["offsets"] = jnp.asarray(mission.formation.offsets, dtype=jnp.float64)
         p["formation_weight"] = jnp.asarray(mission.formation.weight, dtype=jnp.float64)

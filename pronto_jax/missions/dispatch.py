@@ -10,9 +10,10 @@ memory (:func:`pronto_jax.missions.build.check_memory`).
 """
 from __future__ import annotations
 
+import functools
 from typing import Callable, Optional
 
-from pronto_jax.missions import build, multistart, plan, route, waypoints
+from pronto_jax.missions import build, fleet, multistart, plan, route, waypoints
 from pronto_jax.missions.spec import Mission
 
 
@@ -41,12 +42,17 @@ def solve_mission(mission: Mission, *, strategy: str = "free", batch: int = plan
         route.check_memory(mission, batch=at_once)
         return route.solve_route(mission, strategy=how, batch=batch)
     build.check_memory(mission, batch=multistart.resolve_starts(mission, starts) if several else at_once)
-    if several:
-        if mission.objective == "time":
-            return multistart.solve_time(mission, starts=starts, batch=batch)
-        return multistart.solve_energy(mission, starts=starts)
     if mission.waypoints:
         return waypoints.solve_waypoints(mission, progress=progress, strategy=how, batch=batch)
-    if mission.objective == "time":
-        return plan.solve_time(mission, strategy=how, batch=batch)
-    return plan.solve_energy(mission)
+    if several:
+        if mission.objective == "time":
+            res = multistart.solve_time(mission, starts=starts, batch=batch)
+        else:
+            res = multistart.solve_energy(mission, starts=starts)
+    elif mission.objective == "time":
+        res = plan.solve_time(mission, strategy=how, batch=batch)
+    else:
+        res = plan.solve_energy(mission)
+    # a fleet's culled pairs checked on the plan, a connected fleet's tree chosen again (fleet.py)
+    again = functools.partial(solve_mission, strategy=strategy, batch=batch, progress=progress, starts=starts)
+    return fleet.after_solve(mission, res, again)

@@ -29,12 +29,14 @@ import numpy as np
 from pronto_jax.ocean.currents import Current
 from pronto_jax.vehicles.medusa import MedusaParams
 from pronto_jax.missions.spec import (OBJECTIVES, WAYPOINT_LEGS, WAYPOINT_MODES, Formation, Mission, Obstacle, Tuning, Vehicle, Waypoint, check_number, formation_places)
+from pronto_jax.missions.spec import COMM_GRAPHS, Communication, Vessel
 
 __all__ = ["MissionFileError", "load_mission", "loads_mission", "mission_to_toml", "save_mission",
            "TABLES", "CURRENT_KINDS", "MODELS"]
 
 #: Top-level tables of a mission file, in the order the writer emits them.
-TABLES = ("mission", "geo", "current", "vehicles", "obstacles", "safety", "formation", "waypoints", "tuning")
+TABLES = ("mission", "geo", "current", "vehicles", "obstacles", "safety", "formation", "communication", "vessels",
+          "waypoints", "tuning")
 #: Current kinds a file may name, with their keys besides ``kind``.
 CURRENT_KINDS = {"none": (), "uniform": ("velocity",), "shear_tanh": ("amplitude",),
                  "grid": ("file", "files", "ensemble_dim", "u", "v", "depth", "time_origin")}
@@ -47,6 +49,8 @@ _OBSTACLE_KEYS = ("center", "radius", "safety", "velocity", "track", "appear_at"
 _GEO_KEYS = ("origin", "land_safety")
 _SAFETY_KEYS = ("vehicle_distance",)
 _FORMATION_KEYS = ("leader", "offsets", "weight", "tolerance")
+_COMMUNICATION_KEYS = ("range_m", "graph", "pairs", "during")
+_VESSEL_KEYS = ("name", "track")
 _WAYPOINT_KEYS = ("position", "heading", "radius")
 _PARAM_FIELDS = tuple(f.name for f in dataclasses.fields(MedusaParams))
 _PARAM_VECTORS = {"I_ps_coeffs": 4, "I_sb_coeffs": 4}
@@ -324,6 +328,7 @@ def _read_mission(doc: dict, default_name: str, base_dir: Optional[str] = None) 
             vehicle_distance = _number(st["vehicle_distance"], "safety.vehicle_distance", positive=True)
 
     tuning = _read_tuning(doc.get("tuning", {}))
+    communication = _read_communication(doc, len(vehicles))
 
     _check_geometry(vehicles, goal_given, obstacles, waypoints, vehicle_distance, formation)
     if waypoints and formation is not None and waypoint_mode == "route":
@@ -346,7 +351,7 @@ def _read_mission(doc: dict, default_name: str, base_dir: Optional[str] = None) 
                    objective=objective, T=T, T_bounds=T_bounds, N=N, current=current,
                    obstacles=tuple(obstacles), vehicle_distance=vehicle_distance, formation=formation,
                    waypoints=tuple(waypoints), tuning=tuning, name=name, geo=geo,
-                   waypoint_mode=waypoint_mode, waypoint_legs=waypoint_legs,
+                   waypoint_mode=waypoint_mode, waypoint_legs=waypoint_legs, communication=communication,
                    ensemble=ensemble.currents() if ensemble is not None else (), robust=robust)
 
 
@@ -505,6 +510,61 @@ def _read_params(pt, key) -> MedusaParams:
         msg = str(err).removeprefix("MedusaParams: ")
         named = [n for n in re.findall(r"'(\w+)'", msg) + re.findall(r"\b\w+\b", msg) if n in overrides]
         raise _Invalid(f"{key}.{named[0]}" if named else key, msg) from None
+
+
+def _read_communication(doc, n_vehicles) -> Optional[Communication]:
+    """``[communication]`` (range_m; graph "connected", "pairs" or "vessels", by default "pairs"
+    with ``pairs``, "vessels" with ``[[vessels]]``, else "connected"; ``pairs = [[1, 2], ...]``,
+    vehicles numbered from 1; ``during = [t0, t1]``) and ``[[vessels]]`` (name, track)."""
+    vessels = []
+    for j, v in enumerate(_array_of_tables(doc, "vessels")):
+        key = _idx("vessels", j)
+        _table(v, key, _VESSEL_KEYS, what="[[vessels]]")
+        track = _read_track(v, key)
+        if track is None:
+            raise _Invalid(f"{key}.track", "missing: track = [[t, x, y], ...] (s, m, m), at least 2 points")
+        vessels.append(Vessel(track, _string(v["name"], f"{key}.name") if "name" in v else ""))
+    if "communication" not in doc:
+        if vessels:
+            raise _Invalid("vessels", "[[vessels]] without a [communication] table (range_m, graph = \"vessels\")")
+        return None
+    ct = _table(doc["communication"], "communication", _COMMUNICATION_KEYS)
+    R = _number(_required(ct, "communication", "range_m", "range_m = the communication range (m)"),
+                "communication.range_m", positive=True)
+    default = "pairs" if "pairs" in ct else "vessels" if vessels else "connected"
+    graph = _string(ct.get("graph", default), "communication.graph")
+    if graph not in COMM_GRAPHS:
+        raise _Invalid("communication.graph", f"expected {' or '.join(json.dumps(g) for g in COMM_GRAPHS)}, "
+                                              f"got {_show(graph)}")
+    pairs = []
+    if "pairs" in ct:
+        raw = ct["pairs"]
+        if graph != "pairs":
+            raise _Invalid("communication.pairs", f'only graph = "pairs" takes pairs (graph is {json.dumps(graph)})')
+        if not isinstance(raw, list) or not raw:
+            raise _Invalid("communication.pairs", f"expected a list of [i, j] vehicle numbers, got {_show(raw)}")
+        for k, q in enumerate(raw):
+            key = _idx("communication.pairs", k)
+            if not isinstance(q, list) or len(q) != 2:
+                raise _Invalid(key, f"expected [i, j], two vehicle numbers (1 = the first), got {_show(q)}")
+            i, j = (_integer(v, key, 1) for v in q)
+            if max(i, j) > n_vehicles:
+                raise _Invalid(key, f"vehicle {max(i, j)} does not exist: the file has {n_vehicles} [[vehicles]]")
+            if i == j:
+                raise _Invalid(key, f"a vehicle is not linked to itself, got {_show(q)}")
+            pairs.append((i - 1, j - 1))
+    elif graph == "pairs":
+        raise _Invalid("communication.pairs", 'missing: graph = "pairs" needs pairs = [[i, j], ...]')
+    if graph == "vessels" and not vessels:
+        raise _Invalid("vessels", 'graph = "vessels" needs at least one [[vessels]] with a track')
+    if vessels and graph != "vessels":
+        raise _Invalid("vessels", f'[[vessels]] are for graph = "vessels" (graph is {json.dumps(graph)})')
+    during = None
+    if "during" in ct:
+        during = _vector(ct["during"], "communication.during", ("t0", "t1"))
+        if not 0 <= during[0] < during[1]:
+            raise _Invalid("communication.during", f"expected 0 <= t0 < t1 (s), got {_show(ct['during'])}")
+    return Communication(R, graph, pairs=tuple(pairs), vessels=tuple(vessels), during=during)
 
 
 def _read_formation(ft, n_vehicles) -> Optional[Formation]:
@@ -819,6 +879,20 @@ def mission_to_toml(mission: Mission) -> str:
               f"weight = {_fmt_float(f.weight)}"]
         if f.tolerance != 1.0:
             L.append(f"tolerance = {_fmt_float(f.tolerance)}  # m")
+
+    comm = mission.communication
+    if comm is not None:
+        if comm.tree:
+            raise MissionFileError(src, "communication", "a chosen tree (Communication.tree) has no place in a "
+                                                         "mission file: the file's connected fleet chooses its own")
+        L += ["", "[communication]", f"range_m = {_fmt_float(comm.range_m)}", f"graph = {_fmt_str(comm.graph)}"]
+        if comm.pairs:
+            L.append("pairs = [" + ", ".join(f"[{i + 1}, {j + 1}]" for i, j in comm.pairs) + "]  # 1 = the first [[vehicles]]")
+        if comm.during is not None:
+            L.append(f"during = {_fmt_vec(comm.during)}")
+        for vs in comm.vessels:
+            L += ["", "[[vessels]]"] + ([f"name = {_fmt_str(vs.name)}"] if vs.name else [])
+            L.append("track = [" + ", ".join(_fmt_vec(q) for q in vs.track) + "]")
 
     for w in mission.waypoints:
         L += ["", "[[waypoints]]", f"position = {_fmt_vec(w.position)}"]

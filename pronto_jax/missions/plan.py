@@ -31,7 +31,7 @@ from pronto_jax.core.solver import solve
 from pronto_jax.core.solution import Solution, Status, status_name
 from pronto_jax.vehicles import medusa
 from pronto_jax.core.verify import resimulate
-from pronto_jax.missions import build
+from pronto_jax.missions import build, comms
 from pronto_jax.missions.spec import Mission, check_number, formation_places
 
 POSITION_TOL_M = 0.5
@@ -128,6 +128,10 @@ def plan_metrics(structure: build.Structure, problem, sol: Solution, resim):
     ok &= (m["separation_grid"] >= D_v) & (m["separation_resim"] >= D_v)
     ok &= (m["rps_min"] >= n_min - 1e-9) & (m["rps_max"] <= n_max + 1e-9) & resim.ok
     ok &= jnp.all(jnp.isfinite(sol.x)) & jnp.all(jnp.isfinite(sol.u))
+    if structure.link_rows:  # communication: every link within range where it must hold
+        m["link_grid"] = comms.link_margin(pos_g, sol.t, p, structure.vessels, p["plan_margin"])
+        m["link_resim"] = comms.link_margin(pos_r, resim.t, p, structure.vessels, p["plan_margin"])
+        ok &= (m["link_grid"] >= 0) & (m["link_resim"] >= 0)
     m["valid"] = ok
     return m
 
@@ -260,6 +264,12 @@ class MissionResult:
             extra["waypoint_error_resim_m"] = [float(v) for v in self.waypoint_error_resim_m]
         if self.waypoint_time_s is not None:
             extra["waypoint_time_s"] = [float(v) for v in self.waypoint_time_s]
+        if self.mission.communication is not None:
+            extra["communication"] = comms.summary(self, build.mission_links(self.mission))
+            extra["min_link_margin_m"] = extra["communication"]["min_link_margin_m"]
+        kept = build.kept_pairs(self.mission) if self.mission.vehicle_distance is not None else None
+        if kept is not None:  # pair culling: the pairs that were constraints of the solve
+            extra["constrained_pairs"] = [f"{i + 1}-{j + 1}" for i, j in kept]
         out = dict(
             mission=self.mission.name, objective=self.objective, T=float(self.T),
             energy_wh=self.total_energy_wh, valid=bool(self.valid), converged=bool(self.converged),
@@ -347,6 +357,8 @@ def _why_invalid(mission, status, mt):
                        f"by {-min(mt['land_grid'], mt['land_resim']):.3g} m")
     if "outside_grid" in mt and mt["outside_grid"] > 0:
         reasons.append(f"the route leaves the current's grid by {float(mt['outside_grid']):.3g} m")
+    if "link_grid" in mt and min(mt["link_grid"], mt["link_resim"]) < 0:
+        reasons.append(f"a communication link out of range by {-min(mt['link_grid'], mt['link_resim']):.3g} m")
     if not bool(mt["resim_ok"]):
         reasons.append("the continuous re-simulation failed")
     return "not valid: " + ("; ".join(reasons) if reasons else "a propeller speed outside its limits")

@@ -234,6 +234,98 @@ class Waypoint:
         object.__setattr__(self, "radius", check_number("waypoint radius", self.radius, positive=True))
 
 
+#: Which links a mission's communication keeps (:class:`Communication`).
+COMM_GRAPHS = ("connected", "pairs", "vessels")
+
+
+@dataclasses.dataclass(frozen=True)
+class Vessel:
+    """A support vessel that vehicles keep in range of (:class:`Communication`): ``track =
+    ((t, x, y), ...)`` (s, m, m; times increasing, at least 2 points), a C² cubic spline through
+    the points held to its end velocity outside them, as a moving obstacle's track."""
+
+    track: tuple
+    name: str = ""
+
+    def __post_init__(self):
+        pts = _items("vessel track", self.track, "[t, x, y] points")
+        if len(pts) < 2:
+            raise ValueError(f"vessel track: expected at least 2 points [t, x, y], got {len(pts)}")
+        pts = tuple(_vec(f"vessel track[{k}]", q, 3) for k, q in enumerate(pts))
+        if any(b[0] <= a[0] for a, b in zip(pts, pts[1:])):
+            raise ValueError("vessel track: the times must increase")
+        object.__setattr__(self, "track", pts)
+        if not isinstance(self.name, str):
+            raise ValueError(f"vessel name: expected a string, got {self.name!r}")
+
+    def position(self, t):
+        """The vessel's position (x, y) m at time(s) t s: shape ``t.shape + (2,)`` (numpy)."""
+        from pronto_jax.ocean.fields import track_position_numpy
+
+        return track_position_numpy(np.asarray(self.track, dtype=float), np.asarray(t, dtype=float))
+
+
+@dataclasses.dataclass(frozen=True)
+class Communication:
+    """Links the plan keeps within ``range_m`` (m) (:mod:`pronto_jax.missions.comms`).
+
+    ``graph``: "connected" (the fleet stays connected: a spanning tree of links chosen on the
+    guess), "pairs" (the vehicle pairs ``pairs``, 0-based indices ``(i, j)``) or "vessels" (each
+    vehicle in range of one of the support ``vessels``, :class:`Vessel`).  ``during = (t0, t1)``
+    (s): the links hold only then (None: all the time).
+    """
+
+    range_m: float
+    graph: str = "connected"
+    pairs: tuple = ()
+    vessels: tuple = ()
+    during: Optional[tuple] = None
+    tree: tuple = ()
+
+    def __post_init__(self):
+        object.__setattr__(self, "range_m", check_number("communication range_m", self.range_m, positive=True))
+        if self.graph not in COMM_GRAPHS:
+            raise ValueError(f"communication graph: expected one of {COMM_GRAPHS}, got {self.graph!r}")
+        pairs = []
+        for k, q in enumerate(_items("communication pairs", self.pairs, "(i, j) vehicle index pairs")):
+            q = _items(f"communication pairs[{k}]", q, "two vehicle indices")
+            if len(q) != 2 or any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0 for v in q) \
+                    or q[0] == q[1]:
+                raise ValueError(f"communication pairs[{k}]: expected two different vehicle indices >= 0, got {q!r}")
+            pairs.append((min(int(q[0]), int(q[1])), max(int(q[0]), int(q[1]))))
+        object.__setattr__(self, "pairs", tuple(pairs))
+        tree = []
+        for k, q in enumerate(_items("communication tree", self.tree, "(i, j) vehicle index pairs")):
+            q = tuple(int(v) for v in _items(f"communication tree[{k}]", q, "two vehicle indices"))
+            if len(q) != 2 or q[0] == q[1] or min(q) < 0:
+                raise ValueError(f"communication tree[{k}]: expected two different vehicle indices >= 0, got {q!r}")
+            tree.append((min(q), max(q)))
+        if tree and self.graph != "connected":
+            raise ValueError(f'communication tree: only graph "connected" takes a tree (graph is {self.graph!r})')
+        object.__setattr__(self, "tree", tuple(tree))
+        vessels = _items("communication vessels", self.vessels, "Vessel objects")
+        if not all(isinstance(v, Vessel) for v in vessels):
+            raise ValueError("communication vessels: expected Vessel objects")
+        object.__setattr__(self, "vessels", vessels)
+        if self.graph == "pairs" and not pairs:
+            raise ValueError('communication pairs: graph "pairs" needs at least one pair')
+        if self.graph != "pairs" and pairs:
+            raise ValueError(f'communication pairs: only graph "pairs" takes pairs (graph is {self.graph!r})')
+        if self.graph == "vessels" and not vessels:
+            raise ValueError('communication vessels: graph "vessels" needs at least one Vessel')
+        if self.graph != "vessels" and vessels:
+            raise ValueError(f'communication vessels: only graph "vessels" takes vessels (graph is {self.graph!r})')
+        if self.during is not None:
+            lo, hi = _vec("communication during", self.during, 2)
+            if not 0 <= lo < hi:
+                raise ValueError(f"communication during: expected 0 <= t0 < t1 (s), got {self.during!r}")
+            object.__setattr__(self, "during", (lo, hi))
+
+    def holds_at(self, t: float) -> bool:
+        """Whether the links must hold at time ``t`` (s)."""
+        return self.during is None or self.during[0] <= t <= self.during[1]
+
+
 @dataclasses.dataclass(frozen=True)
 class Tuning:
     """Cost weights of the mission problem (defaults suit the Medusa scenarios).
@@ -277,7 +369,11 @@ class Tuning:
     grid from its guess until then (:func:`pronto_jax.missions.plan.single_program`); the
     optimum is the full grid's, to the solver's tolerance.  Grids too short for it (N < 160),
     minimum-time searches and multi-starts (which have their own coarse grid) solve on the
-    full grid from the start.
+    full grid from the start.  cull_distance: in a fleet, a pair of vehicles whose default
+    guess paths never come within this many ``vehicle_distance`` of each other (at the same
+    times) is no constraint of the solve; the plan is checked with every pair, and solved again
+    with every pair when it brings a culled pair close (:mod:`pronto_jax.missions.fleet`); 0
+    constrains every pair.
     """
 
     terminal_position: float = 100.0
@@ -298,10 +394,11 @@ class Tuning:
     time_yaw_rate_weight: float = 1.0
     time_alignment_weight: float = 0.3
     coarse: int = 5
+    cull_distance: float = 3.0  # pairs whose guess paths stay this many D_v apart are no constraint (0: off)
 
     def __post_init__(self):
         for name in ("terminal_position", "terminal_heading", "energy_weight", "time_energy_weight",
-                     "time_yaw_rate_weight", "time_alignment_weight"):
+                     "time_yaw_rate_weight", "time_alignment_weight", "cull_distance"):
             check_number(f"tuning {name}", getattr(self, name), nonnegative=True)
         for name in ("R_r", "eps_start", "eps_end", "delta_start", "delta_end"):
             check_number(f"tuning {name}", getattr(self, name), positive=True)
@@ -329,6 +426,7 @@ class Mission:
     and ``N`` are the whole route's, in "legs" each leg's.  ``waypoint_legs`` (one of
     :data:`WAYPOINT_LEGS`): in a route, whether the solver chooses the leg durations
     ("free", default) or they are fixed fractions of T from the leg lengths ("fixed").
+    ``communication``: a :class:`Communication` (links kept within a range), or None.
     ``ensemble``: the members of a forecast ensemble (Currents of one kind; ``current`` is then
     their mean, the field a deterministic plan uses), or ``()``; ``robust`` (one of
     :data:`ROBUST_MODES`, or None): plan one reference whose closed-loop flight holds in every
@@ -350,6 +448,7 @@ class Mission:
     geo: Optional[Geo] = None
     waypoint_mode: str = "route"
     waypoint_legs: str = "free"
+    communication: Optional[Communication] = None
     ensemble: tuple = ()
     robust: Optional[str] = None
 
@@ -405,6 +504,7 @@ class Mission:
             raise ValueError(f"waypoint_legs: expected one of {WAYPOINT_LEGS}, got {self.waypoint_legs!r}")
         self._check_geometry()
         self._check_ocean()
+        self._check_communication()
         self._check_ensemble()
 
     def _check_ensemble(self):
