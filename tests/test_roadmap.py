@@ -151,7 +151,7 @@ def test_quick_cost_closed_forms():
     assert c.cost == pytest.approx(30.0 / (0.2 + math.sqrt(u * u - 0.15 ** 2)), rel=1e-9)
 
 
-@pytest.mark.parametrize("a", [0.6, -0.6])
+@pytest.mark.parametrize("a", [0.3, -0.3])
 def test_the_ranking_takes_the_side_the_current_favours(a):
     """An obstacle straight on the route in a shear current V = (a tanh y, 0): with a > 0 the
     current helps above the route (y > 0) and hinders below, so above is ranked first."""
@@ -204,3 +204,69 @@ def test_starts_from_the_roadmap_when_the_classes_outnumber_the_starts():
     two = MISSIONS["shear-two"]()
     _, own = ms.starts_of(two, 8)
     assert own[0].kind == "default" and all(s.road is None and s.rank is None for s in own)
+
+
+# -- slow: solves ---------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_random_missions_within_one_percent_of_ipopt_in_every_listed_class():
+    """Issue 33's check (the table of BENCHMARKS.md, pronto_bench.roadmap_classes): 32 random
+    missions of a fixed seed, 0-6 obstacles, uniform and shear currents, some with two vehicles;
+    the multi-start's energy within 1 % of IPOPT's best over every class the roadmap lists on at
+    least 95 % of the feasible missions, none worse than 3 %."""
+    from pronto_bench import roadmap_classes as rc
+    rows = [rc.evaluate(seed) for seed in range(33, 33 + 32)]
+    s = rc.summary(rows)
+    assert s["two_vehicles"] >= 5 and {r["obstacles"] for r in rows} >= {0, 6}
+    assert any(r["decisions"] >= 4 for r in rows)  # more classes than starts: the roadmap's starts
+    assert s["feasible"] >= 30
+    assert s["within_1pct"] >= 0.95 * s["feasible"], rc.markdown(rows)
+    assert s["worst"] <= 1.03, rc.markdown(rows)
+
+
+@pytest.fixture(scope="module")
+def four_small_plan():
+    return ms.solve_energy(four_small())
+
+
+@pytest.mark.slow
+def test_summary_and_map_keep_the_roadmap_classes(four_small_plan, tmp_path):
+    import json
+
+    import matplotlib
+    matplotlib.use("Agg")
+    from pronto_jax.app import cli, plot
+    from pronto_jax.missions.file import mission_to_toml
+    res = four_small_plan
+    assert res.valid, res.message
+    cands = res.summary()["candidates"]
+    assert [c["rank"] for c in cands] == list(range(1, 9)) and {c["kind"] for c in cands} == {"roadmap"}
+    decs = ms.decisions(four_small())
+    road = roadmap.classes(four_small(), decs, k=8)
+    assert [c["start"] for c in cands] == [ms.class_words(four_small(), decs, r.sides) for r in road]
+    fig = plot.mission_map(res)
+    ax = fig.axes[0]
+    lines = [ln for ln in ax.lines if ln.get_gid() == "roadmap"]
+    plan_z = min(ln.get_zorder() for ln in ax.lines if ln.get_gid() == "trajectory")
+    assert len(lines) == 8 and all(ln.get_alpha() <= 0.3 and ln.get_zorder() < plan_z for ln in lines)
+    assert not [ln for ln in plot.mission_map(res, candidates=False).axes[0].lines if ln.get_gid() == "roadmap"]
+    # the CLI's summary.json, from a mission file
+    path = tmp_path / "four.toml"
+    path.write_text(mission_to_toml(four_small()))
+    assert cli.main(["solve", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert [c["rank"] for c in s["candidates"]] == list(range(1, 9))
+    assert [c["route"] for c in s["candidates"]] == [c["route"] for c in cands]
+
+
+@pytest.mark.slow
+def test_four_small_obstacles_against_ipopt_in_all_sixteen_classes(four_small_plan):
+    """Every class of the four obstacles listed; the plan from the eight cheapest within 1 % of
+    IPOPT's best over all sixteen."""
+    from pronto_bench import roadmap_classes as rc
+    m = four_small()
+    listed = roadmap.classes(m, ms.decisions(m))
+    assert len(listed) == 16
+    ip = rc.ipopt_in_classes(m, listed)
+    best = min(e for _, e in ip)
+    assert math.isfinite(best)
+    assert four_small_plan.total_energy_wh <= 1.01 * best, ip

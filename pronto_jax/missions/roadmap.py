@@ -62,6 +62,11 @@ LATTICE = (9, 7)
 LATTICE_HALF_WIDTH = 0.3
 #: Classes found per vehicle at most (the search stops there).
 MAX_CLASSES = 64
+#: The search drops every path costing more than this many times the cheapest class's, and
+#: stops after :data:`MAX_POPS` states (a search for classes that do not exist would otherwise
+#: visit every (node, class) pair: seconds where six obstacles make 64 classes so far).
+COST_RATIO = 5.0
+MAX_POPS = 20000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -261,12 +266,19 @@ def _search(nodes, I, J, w, P, Q, c, slots, stbd, cost, k):
     parent = {}
     heap = [(h[0], 0.0, 0, 0)]
     done, found = set(), []
-    while heap and len(found) < k:
-        _, g, a, sig = heapq.heappop(heap)
+    bound = math.inf
+    pops = 0
+    while heap and len(found) < k and pops < MAX_POPS:
+        f, g, a, sig = heapq.heappop(heap)
+        pops += 1
+        if f > bound:
+            break  # every path left costs more than COST_RATIO times the cheapest class's
         if (a, sig) in done:
             continue
         done.add((a, sig))
         if a == 1:
+            if not found:
+                bound = COST_RATIO * g
             found.append(sig)
             continue  # the goal ends a path
         for b, wb, pl, mi in adj[a]:
@@ -275,7 +287,7 @@ def _search(nodes, I, J, w, P, Q, c, slots, stbd, cost, k):
             nsig = (sig | pl) & ~mi
             key = (b, nsig)
             ng = g + wb
-            if ng >= best.get(key, math.inf) or key in done:
+            if ng >= best.get(key, math.inf) or ng + h[b] > bound or key in done:
                 continue
             best[key] = ng
             parent[key] = (a, sig)
@@ -427,7 +439,7 @@ def classes(mission, decs, *, x0=None, goals=None, objective=None, T=None, k: Op
     limit = MAX_CLASSES if k is None else max(k, 1)
     # the vehicles' classes in order of their summed cost (the first `limit` of the product)
     prods = sorted(itertools.product(*[range(len(p)) for p in per]),
-                   key=lambda ix: sum(per[i][j][2] for i, j in enumerate(ix)))[:limit]
+                   key=lambda ix: sum(per[i][j][2] for i, j in enumerate(ix)))[:4 * limit]  # some merge, below
     c_all, r_all = _circles(mission)
     seen = {}
     for ix in prods:
