@@ -12,7 +12,7 @@ from .timing import BUDGET_S, log, run_pronto_cached, stats, time_calls
 #: Grid sizes of the N scaling (``--Ns``).
 DEFAULT_NS = (250, 500, 1000, 2000, 4000)
 #: Numbers of vehicles of the vehicle scaling (``--vehicles``).
-DEFAULT_VEHICLES = (1, 2, 4, 8)
+DEFAULT_VEHICLES = (1, 2, 4, 8, 16)
 #: Batch sizes of the batched T sweep (``--batches``).
 DEFAULT_BATCHES = (1, 2, 4, 8, 16, 32, 64, 128)
 
@@ -59,7 +59,12 @@ def scaling_N(Ns, *, repeats, cache, ipopt=True) -> list:
 
 def scaling_vehicles(Vs, *, N, repeats, cache, ipopt=True) -> list:
     """A row of ``V`` vehicles transiting in parallel (:func:`pronto_bench.cases.row_mission`)
-    for each ``V`` in ``Vs``: PRONTO, and IPOPT on the same barrier problem."""
+    for each ``V`` in ``Vs``: PRONTO, and IPOPT on the same barrier problem.  PRONTO with the
+    mission's pair culling (``tuning.cull_distance``: only neighbours 5 m apart are constraints)
+    and, for ``V >= 3``, again with every pair constrained (``cull_distance = 0``): the
+    ``all_pairs_*`` columns and the per-iteration ratio ``all_pairs_over_culled``."""
+    import dataclasses
+
     from pronto_jax.missions import build
 
     from . import cases, peers
@@ -71,6 +76,18 @@ def scaling_vehicles(Vs, *, N, repeats, cache, ipopt=True) -> list:
         pr, _ = run_pronto_cached(cache, prob, g, opts, repeats)
         row = dict(V=V, N=N, n_states=prob.n_states, n_constraints=int(prob.check_shapes(prob.n_inputs)),
                    **_pronto_row(pr), min_constraint=json_float(peers.constraint_min(prob, pr.x, pr.u)))
+        if V >= 3:
+            every = mis.replace(tuning=dataclasses.replace(mis.tuning, cull_distance=0.0))
+            pe = build.build_problem(every)
+            log(f"scaling vehicles V={V} (N={N}): PRONTO, every pair a constraint")
+            pa, _ = run_pronto_cached(cache, pe, g, opts, repeats)
+            a = _pronto_row(pa)
+            row.update(all_pairs_constraints=int(pe.check_shapes(pe.n_inputs)),
+                       all_pairs_setup_s=a["pronto_setup_s"], all_pairs_warm_median_s=a["pronto_warm_median_s"],
+                       all_pairs_iterations=a["pronto_iterations"],
+                       all_pairs_per_iteration_s=a["pronto_per_iteration_s"],
+                       all_pairs_rel_cost_diff=relative_diff(pr.cost, pa.cost),
+                       all_pairs_over_culled=json_float(a["pronto_per_iteration_s"] / row["pronto_per_iteration_s"]))
         if ipopt:
             log(f"scaling vehicles V={V}: IPOPT barrier")
             row.update(_ipopt_row(mis, prob, g, pr, repeats))

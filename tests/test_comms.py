@@ -300,3 +300,19 @@ def test_culling_finds_the_plan_of_every_pair():
     assert culled.summary()["constrained_pairs"] == ["1-2", "2-3", "3-4"]
     assert culled.total_energy_wh == pytest.approx(full.total_energy_wh, rel=1e-6)
     np.testing.assert_allclose(culled.x[:, :, :2], full.x[:, :, :2], atol=1e-3)
+
+
+def test_figures_draw_the_links_and_their_ranges(groups_plan):
+    from pronto_jax.app import plot
+
+    figs = plot.figures(groups_plan)
+    assert "link_ranges" in figs
+    ax = figs["map"].axes[0]
+    links = [ln for ln in ax.lines if ln.get_gid() == "link"]
+    hull_t = [groups_plan.t[k] for k in plot._hull_steps(groups_plan.x.shape[1], 9)]
+    assert len(links) == 3 * sum(WINDOW[0] <= t <= WINDOW[1] for t in hull_t) > 0  # the tree, inside the window
+    rng = figs["link_ranges"].axes[0]
+    lengths = [ln for ln in rng.lines if ln.get_gid() == "link_length"]
+    assert len(lengths) == 3
+    np.testing.assert_allclose(lengths[1].get_ydata(), _gap(groups_plan.x, 1, 2))
+    assert [ln.get_ydata()[0] for ln in rng.lines if ln.get_gid() == "limit"] == [RANGE]

@@ -180,6 +180,9 @@ def _bounds(result, pad=3.0, min_aspect=0.35):
         pts.append(np.array(o.center) + np.array([[-r, -r], [r, r]]))
     for w in result.mission.waypoints:
         pts.append(np.array([w.position]))
+    comm = getattr(result.mission, "communication", None)
+    for vs in comm.vessels if comm is not None else ():  # a support vessel's track over the mission
+        pts.append(vs.position(np.linspace(0.0, float(result.T), 80)))
     p = np.concatenate(pts)
     lo, hi = p.min(axis=0) - pad, p.max(axis=0) + pad
     w, h = hi - lo
@@ -264,6 +267,8 @@ def mission_map(result, ax=None, *, hulls: int = 9, hull_scale: float = 1.0, cur
                 ax.add_patch(Polygon(hull_outline(xi[k, medusa.IX], xi[k, medusa.IY], xi[k, medusa.IPSI],
                                                   hull_scale), closed=True, facecolor=col, edgecolor="k",
                                      lw=0.6, alpha=0.9, gid="hull", zorder=4))
+    if m.communication is not None:
+        _draw_links(ax, result, hulls)
     if m.formation is not None and hulls > 0:  # the formation's shape at the hull times
         lead = m.formation.leader
         for k in _hull_steps(N1, hulls):
@@ -427,6 +432,67 @@ def save_figure(fig, path, dpi: int = 100):
     return os.fspath(path)
 
 
+def _link_rows(result):
+    from pronto_jax.missions import build
+
+    return build.mission_links(result.mission)
+
+
+def _draw_links(ax, result, hulls):
+    """A mission's communication on the map: each support vessel's track (dash-dot, its position at
+    the hull times as squares) and the links that must hold, drawn at the hull times inside their
+    windows (thin green lines, ``gid="link"``)."""
+    m = result.mission
+    comm = m.communication
+    tt = np.linspace(0.0, float(result.T), 80)
+    for k, vs in enumerate(comm.vessels):
+        path = vs.position(tt)
+        ax.plot(path[:, 0], path[:, 1], color="navy", ls="-.", lw=1.0, gid="vessel_track", zorder=2,
+                label=(vs.name or "support vessel") if k == 0 else "_vessel_track")
+    steps = _hull_steps(result.x.shape[1], max(hulls, 2))
+    drawn = False
+    for k in steps:
+        t = float(result.t[k])
+        for vs in comm.vessels:
+            p = vs.position(t)
+            ax.scatter([p[0]], [p[1]], marker="s", s=28, color="navy", zorder=4, gid="vessel")
+        for ln in _link_rows(result):
+            if not ln.t0 <= t <= ln.t1:
+                continue
+            a = result.x[ln.a, k, :2]
+            b = result.x[ln.b, k, :2] if ln.b is not None else comm.vessels[ln.vessel].position(t)
+            ax.plot([a[0], b[0]], [a[1], b[1]], color="tab:green", lw=0.8, alpha=0.8, gid="link", zorder=2.6,
+                    label=f"links ({comm.range_m:g} m)" if not drawn else "_link")
+            drawn = True
+
+
+def link_ranges(result, ax=None):
+    """Each communication link's length (m) against t (s), the range as a dashed line
+    (``gid="limit"``) and the window the links must hold in shaded."""
+    m = result.mission
+    comm = m.communication
+    if comm is None:
+        raise ValueError("link_ranges: the mission has no communication")
+    fig, ax = _figure(ax)
+    rows = _link_rows(result)
+    for r, ln in enumerate(rows):
+        other = result.x[ln.b, :, :2] if ln.b is not None else comm.vessels[ln.vessel].position(result.t)
+        d = np.linalg.norm(result.x[ln.a, :, :2] - other, axis=-1)
+        ax.plot(result.t, d, color=_color(r), lw=1.4, label=ln.words(m), gid="link_length")
+    ax.axhline(comm.range_m, color="tab:red", ls="--", lw=1.0, gid="limit", label=f"range {comm.range_m:g} m")
+    if comm.during is not None:
+        ax.axvspan(comm.during[0], comm.during[1], color="tab:green", alpha=0.08, gid="window",
+                   label="links must hold")
+    ax.set_ylim(bottom=0.0)
+    ax.set_xlim(result.t[0], result.t[-1])
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("link length (m)")
+    ax.set_title(f"{m.name}: communication links ({comm.graph})", fontsize=10)
+    ax.grid(True, lw=0.3, alpha=0.5)
+    ax.legend(loc="best", fontsize=8)
+    return fig
+
+
 def figures(result) -> dict:
     """The figures that apply to ``result``: ``{file stem: Figure}``."""
     figs = {"map": mission_map(result), "propeller_speeds": propeller_speeds(result)}
@@ -434,6 +500,8 @@ def figures(result) -> dict:
         figs["vehicle_distances"] = vehicle_distances(result)
     if result.mission.formation is not None:
         figs["formation_error"] = formation_error(result)
+    if getattr(result.mission, "communication", None) is not None:
+        figs["link_ranges"] = link_ranges(result)
     return figs
 
 

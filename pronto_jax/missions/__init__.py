@@ -13,8 +13,10 @@ from pronto_jax.missions.plan import MissionResult, search_T, solve_energy, solv
 from pronto_jax.missions.route import solve_route
 from pronto_jax.missions.robust import RobustResult, solve_robust
 from pronto_jax.missions.spec import Formation, Mission, Obstacle, Tuning, Vehicle, Waypoint, formation_places
+from pronto_jax.missions.spec import Communication, Vessel
 from pronto_jax.missions.waypoints import solve_waypoints
 
 __all__ = ["build_problem", "guess", "solve_mission", "MissionResult", "search_T", "solve_energy",
            "solve_time", "tradeoff", "Formation", "Mission", "Obstacle", "Tuning", "Vehicle", "Waypoint",
-           "formation_places", "solve_route", "solve_waypoints", "RobustResult", "solve_robust"]
+           "formation_places", "solve_route", "solve_waypoints", "RobustResult", "solve_robust",
+           "Communication", "Vessel"]

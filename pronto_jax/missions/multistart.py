@@ -177,10 +177,26 @@ class _HostParams:
     params: dict
 
 
-def class_words(mission: Mission, decs, sides, *, x0=None, goals=None) -> str:
-    """A route class in words: ``"obstacle 1 above / vehicles 1-2 give way to port"``."""
+#: In the words of a plan's class (:func:`class_words` with ``x``), a pair of vehicles is named only
+#: when the plan brings them within this many D_v of each other; the others are counted.
+MEET = 1.5
+
+
+def class_words(mission: Mission, decs, sides, *, x0=None, goals=None, x=None) -> str:
+    """A route class in words: ``"obstacle 1 above / vehicles 1-2 give way to port"``.  With a
+    plan ``x (N+1, 6V)`` of a fleet of 3 or more, the ways of giving way only of the pairs that meet
+    in it (within :data:`MEET` · D_v), and a count of the others: a fleet's message stays readable."""
     stbd = _routes(mission, x0, goals)[4]
-    return " / ".join(_side_words(mission, d, s, stbd) for d, s in zip(decs, sides)) or "the only way"
+    named = list(zip(decs, sides))
+    if x is not None and mission.vehicle_distance is not None and mission.n_vehicles >= 3:
+        pos = np.asarray(x).reshape(np.shape(x)[0], mission.n_vehicles, build.NX)[..., :2]
+        near = lambda d: np.min(np.linalg.norm(pos[:, d.i] - pos[:, d.j], axis=-1)) < MEET * mission.vehicle_distance
+        named = [(d, s) for d, s in named if d.kind != "pair" or near(d)]
+    words = " / ".join(_side_words(mission, d, s, stbd) for d, s in named) or "the only way"
+    rest = len(decs) - len(named)
+    if rest:
+        words += f" ({rest} other pair{'s' if rest > 1 else ''} of vehicles never within {MEET:g} D_v)"
+    return words
 
 
 @dataclasses.dataclass(frozen=True)
@@ -487,9 +503,9 @@ class _Sweep:
     def timing(self):
         return time.perf_counter() - self.t0 - self.run_s, self.run_s
 
-    def words_of_bits(self, bits):
+    def words_of_bits(self, bits, x=None):
         sides = [1 if bits[d.slot] else -1 for d in self.decs]
-        return class_words(self.mission, self.decs, sides, x0=self.x0, goals=self.goals)
+        return class_words(self.mission, self.decs, sides, x0=self.x0, goals=self.goals, x=x)
 
 
 def _energy_host(problem, u, h, V):
@@ -569,7 +585,7 @@ def _sweep_plan(mission: Mission, starts: int, *, x0=None, goals=None, objective
         if k in polished:
             sol, _, mt = polished[k]
             x = np.asarray(sol.x)
-            route = sw.words_of_bits(_class_bits(sw.structure, sw.problem, x, sw.stbd, xp=np) & sw.mask)
+            route = sw.words_of_bits(_class_bits(sw.structure, sw.problem, x, sw.stbd, xp=np) & sw.mask, x=x)
             recs.append(Candidate(i, start_words, route, st.kind, "full", float(sol.raw_cost),
                                   float(np.sum(np.asarray(mt["energy_wh"]))), _plan_T(sw, sol), _valid(polished[k]),
                                   status_name(sol.status), x=x.reshape(-1, V, build.NX).transpose(1, 0, 2),
