@@ -33,6 +33,8 @@ from .timing import BUDGET_S, ProntoCache, log
 
 #: The ``--case`` of :mod:`pronto_bench.time_to_plan` (every scenario and mission file, from the shell).
 TIME_TO_PLAN = "time-to-plan"
+#: The ``--case`` of :mod:`pronto_bench.robust`: a robust plan over 8 ensemble members against one member's solve.
+ROBUST_CASE = "robust-ensemble"
 
 
 #: The energy cases with an acados peer (:mod:`pronto_bench.acados_peer`: no formation cost).
@@ -47,7 +49,7 @@ def _ints(text):
 def parse_args(argv):
     """The command line of ``pronto-bench``."""
     from_cases = ("example1-energy", "example2-energy", "example3-energy", "example4-leg1-energy", "example1-time",
-                  "example3-time", TIME_TO_PLAN)
+                  "example3-time", TIME_TO_PLAN, ROBUST_CASE)
     ap = argparse.ArgumentParser(prog="pronto-bench", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     ap.add_argument("--quick", action="store_true",
@@ -155,6 +157,10 @@ def main(argv=None) -> int:
         from . import time_to_plan as ttp_mod
         names = [n for n in names if n != TIME_TO_PLAN]
         res["time_to_plan"] = guarded(TIME_TO_PLAN, lambda: ttp_mod.measure(log=log))
+    if ROBUST_CASE in names:
+        from . import robust as robust_mod
+        names = [n for n in names if n != ROBUST_CASE]
+        res["robust"] = guarded(ROBUST_CASE, lambda: robust_mod.measure(repeats=repeats, log=log))
     for name in names:
         case = cases_mod.CASES[name]
         if isinstance(case, cases_mod.EnergyCase):
@@ -202,6 +208,8 @@ def main(argv=None) -> int:
         res["targets"].append(ttp_mod.target(res["time_to_plan"]))
     if "replan" in res:
         res["targets"].append(replan_mod.target(res["replan"]))
+    if "robust" in res:
+        res["targets"].append(robust_mod.target(res["robust"]))
     res["meta"]["total_seconds"] = time.perf_counter() - t_start
     res["meta"]["uptime_end"] = machine()["uptime"]
     md = markdown(res)
@@ -213,6 +221,8 @@ def main(argv=None) -> int:
         md += "\n\n" + ttp_mod.markdown(res["time_to_plan"])
     if res.get("replan"):
         md += "\n\n" + replan_mod.markdown(res["replan"])
+    if res.get("robust"):
+        md += "\n\n" + robust_mod.markdown(res["robust"])
     if res.get("against"):
         md += "\n\n" + against_mod.markdown(res["against"])
     print(md)

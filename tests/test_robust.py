@@ -145,3 +145,98 @@ def test_a_mission_without_an_ensemble_builds_the_problem_it_built_before(ensemb
     assert (a.dynamics, a.running_cost, a.constraints) == (b.dynamics, b.running_cost, b.constraints) == (fa, la, ca)
     assert jax.tree.structure(a.params) == jax.tree.structure(b.params)
     assert "members" not in b.params and "gain" not in b.params
+
+
+# -- the gradient through a robust plan --------------------------------------------------------------
+@pytest.mark.slow  # a robust solve and its reverse-mode sensitivity compile: minutes of CPU on 2 cores
+def test_gradient_of_the_members_mean_energy_matches_central_differences():
+    """d(mean member energy)/d(obstacle centre y) through the robust plan (implicit differentiation at
+    the optimum, pronto_jax.diff.sensitivity) against central differences of re-solved robust plans."""
+    import pronto_jax as pj
+    from pronto_jax.app import examples
+    from pronto_jax.diff.sensitivity import replace_data, solve_differentiable
+
+    mission = examples.example2(N=70)
+    members = (Current.shear_tanh(-0.8 * 1.15), Current.shear_tanh(-0.8 * 0.85))  # mean: Example 2's -0.8
+    base = build.build_problem(mission)
+    mf = pj.solve(base, build.guess(mission, mission.T), options=build.options(mission))
+    assert mf.status_name == "converged"
+    prob, guess = robust.robust_problem(mission, members, mf.x, mf.u, mf.K, mode="mean")
+    opts = robust.robust_options(mission, len(members), "mean").replace(tol=1e-14)
+    sol = pj.solve(prob, guess, options=opts)
+    assert sol.status_name == "converged"
+
+    def with_centre(c):
+        p = dict(prob.params)
+        p["obstacles"] = p["obstacles"].at[0, 1].set(c)
+        return replace_data(prob, params=p)
+
+    def mean_energy(c):
+        pr = with_centre(c)
+        s = solve_differentiable(pr, sol, options=opts)
+        return jnp.mean(robust.member_energy_wh(pr, s.x, s.u))
+
+    c0 = prob.params["obstacles"][0, 1]
+    g = float(jax.grad(mean_energy)(c0))
+    h = 1e-4
+    vals = []
+    for c in (c0 + h, c0 - h):
+        pr = with_centre(c)
+        s = pj.solve(pr, sol, options=opts)
+        assert s.status_name == "converged"
+        vals.append(float(jnp.mean(robust.member_energy_wh(pr, s.x, s.u))))
+    fd = (vals[0] - vals[1]) / (2 * h)
+    assert abs(g - fd) <= 1e-5 * abs(fd), (g, fd)
+    assert abs(fd) > 0.1  # a real effect: the obstacle is on the members' way (Wh per m)
+
+
+# -- the augmented problem, term by term (no solve) ------------------------------------------------
+@pytest.fixture(scope="module")
+def small_robust():
+    from pronto_jax.app import examples
+
+    mission = examples.example2(N=70)
+    members = (Current.shear_tanh(-0.9), Current.shear_tanh(-0.7), Current.shear_tanh(-0.8))
+    rng = np.random.default_rng(1)
+    gx, gu = build.guess(mission, mission.T)
+    K = rng.normal(size=(70, 2, 6))
+    return mission, members, np.asarray(gx), np.asarray(gu), K, rng
+
+
+def test_members_fly_the_plan_s_law_in_their_own_current(small_robust):
+    """Each member's rows of the augmented dynamics are one Medusa in its current under
+    u = U + K(t) (x_ref − x_i), K linear in t between the grid gains."""
+    from pronto_jax.vehicles import medusa
+
+    mission, members, gx, gu, K, rng = small_robust
+    prob, _ = robust.robust_problem(mission, members, gx, gu, K, mode="mean")
+    Z = jnp.asarray(np.concatenate([gx[5]] + [gx[5] + 0.1 * rng.normal(size=6) for _ in members]))
+    U, h = jnp.asarray(gu[5]), mission.T / mission.N
+    t = 5.3 * h  # between grid times 5 and 6
+    Kt = 0.7 * K[5] + 0.3 * K[6]
+    dz = np.asarray(prob.dynamics(Z, U, t, prob.params))
+    vp = mission.vehicles[0].params
+    for i, c in enumerate((mission.current,) + members):
+        x = Z[6 * i:6 * (i + 1)]
+        u = U if i == 0 else U + jnp.asarray(Kt) @ (Z[:6] - x)
+        want = medusa.dynamics(x, u, t, vp, c.fn, c.params)
+        np.testing.assert_allclose(dz[6 * i:6 * (i + 1)], np.asarray(want), rtol=1e-12, atol=1e-12)
+
+
+def test_the_smooth_worst_is_a_log_sum_exp_of_the_member_costs(small_robust):
+    mission, members, gx, gu, K, rng = small_robust
+    prob, _ = robust.robust_problem(mission, members, gx, gu, K, mode="worst", temperature=0.3)
+    p = prob.params
+    xs = [gx[-1] + 0.3 * rng.normal(size=6) for _ in range(4)]
+    e = rng.uniform(1.0, 3.0, size=3)
+    Z = jnp.asarray(np.concatenate(xs + [e]))
+    goal = np.asarray(mission.vehicles[0].goal)
+
+    def m(x):  # the mission's terminal cost, written out
+        d = x[:2] - goal[:2]
+        return 100.0 * d @ d + 100.0 * 2.0 * (1.0 - np.cos(x[2] - goal[2]))
+
+    J = np.array([e[i] + m(xs[i + 1]) for i in range(3)])
+    want = 0.3 * np.log(np.mean(np.exp(J / 0.3))) + m(xs[0])
+    np.testing.assert_allclose(float(prob.terminal_cost(Z, p)), want, rtol=1e-12)
+    assert J.max() + m(xs[0]) >= want >= J.mean() + m(xs[0])

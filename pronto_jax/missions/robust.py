@@ -391,6 +391,9 @@ class RobustResult:
     compile_seconds: float
     solve_seconds: float
     mean_field_seconds: float
+    problem: object = dataclasses.field(default=None, repr=False)  # the robust Problem (augmented state)
+    guess: object = dataclasses.field(default=None, repr=False)  # its guess (the mean-field plan)
+    options: object = dataclasses.field(default=None, repr=False)  # its Options
 
     @property
     def status(self) -> str:
@@ -485,4 +488,4 @@ def solve_robust(mission: Mission, mode: Optional[str] = None, *, starts: Option
     outcomes["robust"] = member_outcomes(plain, flights["robust"])
     return RobustResult(mission=mission, mode=mode, reference=reference, mean_field=mf, gains=K, solution=rs,
                         flights=flights, outcomes=outcomes, compile_seconds=compile_s, solve_seconds=solve_s,
-                        mean_field_seconds=mf_seconds)
+                        mean_field_seconds=mf_seconds, problem=prob, guess=guess, options=opts)

@@ -185,14 +185,16 @@ def ensemble(kind: str, members: int, *, seed: int = 0, spread: Optional[dict] =
 
 
 def make_ocean(kind: str, path, *, origin=ORIGIN, shape=None, hours: float = 1.0, count: int = 13,
-               start="2024-06-01T00:00:00", members: Optional[int] = None, seed: int = 0) -> str:
+               start="2024-06-01T00:00:00", members: Optional[int] = None, seed: int = 0,
+               spread: Optional[dict] = None) -> str:
     """Write the synthetic ``kind`` ("double-gyre" or "tidal-channel") to ``path`` (CF NetCDF):
     ``count`` times over ``hours`` h; with ``members``, an ensemble of that many perturbed copies
-    (:func:`ensemble`, drawn with ``seed``) along a ``member`` dimension.  Returns ``path``."""
+    (:func:`ensemble`, drawn with ``seed``, ``spread`` as there) along a ``member`` dimension.
+    Returns ``path``."""
     if kind not in KINDS:
         raise ValueError(f"kind: expected one of {', '.join(KINDS)}, got {kind!r}")
     if members is not None:
-        fns, land, xr_, yr_ = ensemble(kind, members, seed=seed)
+        fns, land, xr_, yr_ = ensemble(kind, members, seed=seed, spread=spread)
         if shape is None:
             shape = (41, 21) if kind == "double-gyre" else (41, 23)
         _check_times(count, hours)
