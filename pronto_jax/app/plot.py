@@ -661,9 +661,59 @@ def replan_times(result, ax=None, *, budget_hz: float = 20.0, title: Optional[st
     ax.axhline(1e3 / budget_hz, color="tab:red", lw=1.0, gid="budget", label=f"{budget_hz:g} re-plans/s")
     ax.set_xlabel("mission time of the re-plan (s)")
     ax.set_ylabel("re-plan time (ms)")
+    how = ("one real-time iteration each" if getattr(result.settings, "rti", False)
+           else f"at most {result.settings.max_iter} Newton iterations")
     ax.set_title(title if title is not None else
-                 f"re-plan solve times: horizon {result.settings.horizon} steps, "
-                 f"at most {result.settings.max_iter} Newton iterations", fontsize=9)
+                 f"re-plan solve times: horizon {result.settings.horizon} steps, {how}", fontsize=9)
     ax.grid(True, lw=0.3, alpha=0.5)
     ax.legend(loc="upper right", fontsize=8, framealpha=0.8)
+    return fig
+
+
+def replan_compare(results: dict, *, title: Optional[str] = None):
+    """Re-planned flights side by side: ``results`` maps a label (``"PRONTO RTI"``,
+    ``"PRONTO re-plan"``, ...) to a :class:`pronto_jax.app.replan.ReplanResult` of the same
+    mission and truth.  Top row: each flight's :func:`replan_paths` (one axes per label, the same
+    limits); bottom: the wall time of every re-plan (ms, log scale) against the mission time,
+    one colour per label (``gid="times"``), its median dashed (``gid="median"``); a fresh solve
+    (an obstacle appeared) marked ◆."""
+    labels = list(results)
+    if not labels:
+        raise ValueError("results: expected at least one labelled ReplanResult")
+    k = len(labels)
+    fig = Figure(figsize=(5.2 * k, 8.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    grid = fig.add_gridspec(2, k, height_ratios=(1.25, 1.0))
+    tops = [fig.add_subplot(grid[0, j]) for j in range(k)]
+    for ax, lab in zip(tops, labels):
+        r = results[lab]
+        s = r.summary()
+        replan_paths(r, ax=ax, title=f"{lab}: {s['replans']} re-plans, {s['terminal_position_error_m']:.2f} m off, "
+                                     f"{s['energy_wh']:.3f} Wh")
+    lims = np.array([[*ax.get_xlim(), *ax.get_ylim()] for ax in tops])
+    for ax in tops:
+        ax.set_xlim(lims[:, 0].min(), lims[:, 1].max())
+        ax.set_ylim(lims[:, 2].min(), lims[:, 3].max())
+    ax = fig.add_subplot(grid[1, :])
+    for j, lab in enumerate(labels):
+        re = results[lab].plans[1:]
+        if not re:
+            continue
+        t = np.array([p.t0 for p in re])
+        wall = 1e3 * np.array([p.seconds for p in re])
+        fresh = np.array([p.kind == "fresh" for p in re])
+        col = _color(j)
+        ax.scatter(t[~fresh], wall[~fresh], s=14, color=col, gid="times", label=lab, zorder=3)
+        if np.any(fresh):
+            ax.scatter(t[fresh], wall[fresh], s=40, marker="D", color=col, edgecolor="k", gid="times",
+                       label=f"{lab}: fresh solve (obstacle appeared)", zorder=4)
+        med = float(np.median(wall[~fresh])) if np.any(~fresh) else float(np.median(wall))
+        ax.axhline(med, color=col, lw=1.0, ls="--", gid="median", label=f"{lab}: median {med:.2f} ms")
+    ax.set_yscale("log")
+    ax.set_xlabel("mission time of the re-plan (s)")
+    ax.set_ylabel("re-plan time, wall (ms)")
+    ax.grid(True, which="both", lw=0.3, alpha=0.5)
+    ax.legend(loc="upper right", fontsize=8, framealpha=0.8, ncol=2)
+    if title is not None:
+        fig.suptitle(title, fontsize=10)
     return fig

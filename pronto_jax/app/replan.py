@@ -67,17 +67,18 @@ import dataclasses
 import functools
 import math
 import time
-from typing import Callable, Optional
+from typing import Callable, NamedTuple, Optional
 
 import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pronto_jax.core import discretize
+from pronto_jax.core import discretize, rti
 from pronto_jax.missions import build, dispatch, multistart
 from pronto_jax.missions.plan import HEADING_TOL_DEG, POSITION_TOL_M
 from pronto_jax.missions.spec import Mission, check_number
+from pronto_jax.core.descent import SHIFT_MAX, SHIFT_MIN, SHIFT_TRIES, DirectionKind
 from pronto_jax.core.problem import Problem
 from pronto_jax.core.solution import STATUS_NAMES, Status
 from pronto_jax.core.solver import solve
@@ -91,6 +92,8 @@ DEFAULT_MIN_REMAINING = 2.0
 DEFAULT_SAMPLES = 20
 #: Guesses of the multi-start of a re-plan made from scratch (an obstacle appeared).
 DEFAULT_FRESH_STARTS = 4
+#: The barrier stage the real-time iteration tracks: the one before the last (module notes).
+DEFAULT_RTI_STAGE = -2
 #: Where an obstacle the planner does not know yet waits (m): its hockey-stick barrier
 #: ``−log tanh(‖p − c‖²/D² − 1)`` is exactly 0 there in float64.
 PARKED = 1.0e6
@@ -117,7 +120,10 @@ class ReplanSettings:
     notes); starts: guesses of the first plan's multi-start (None: the mission's
     ``tuning.starts``, as ``pronto-jax solve``; 1: the default guess alone); fresh_starts:
     guesses of a re-plan made from scratch when an obstacle appears (>= 1; 1: the default
-    guess alone).
+    guess alone); rti: re-plan by the real-time iteration (one projected Newton step per
+    period in two phases, :mod:`pronto_jax.core.rti`) instead of the bounded solve; rti_stage:
+    the barrier stage it tracks (an index into the mission's schedule; default -2, the one
+    before the last; see the module notes).
     """
 
     period: float = DEFAULT_PERIOD
@@ -128,8 +134,14 @@ class ReplanSettings:
     learn_current: bool = True
     starts: Optional[int] = None
     fresh_starts: int = DEFAULT_FRESH_STARTS
+    rti: bool = False
+    rti_stage: int = DEFAULT_RTI_STAGE
 
     def __post_init__(self):
+        if not isinstance(self.rti, (bool, np.bool_)):
+            raise ValueError(f"rti: expected True or False, got {self.rti!r}")
+        if isinstance(self.rti_stage, bool) or not isinstance(self.rti_stage, (int, np.integer)):
+            raise ValueError(f"rti_stage: expected an integer (a barrier stage, -1 the last), got {self.rti_stage!r}")
         if not isinstance(self.learn_current, (bool, np.bool_)):
             raise ValueError(f"learn_current: expected True or False, got {self.learn_current!r}")
         object.__setattr__(self, "period", check_number("period", self.period, positive=True))
@@ -146,8 +158,9 @@ class ReplanSettings:
 @dataclasses.dataclass
 class PlanRecord:
     """One plan of the loop: made at mission time ``t0`` (s), ``kind`` "initial" (the solve
-    command's plan, on the mission's ``N`` steps), "replan" (warm-started, bounded) or "fresh"
-    (from scratch: an obstacle appeared); ``t (N+1,)`` mission times, ``x (V, N+1, 6)``,
+    command's plan, on the mission's ``N`` steps), "replan" (warm-started, bounded), "rti" (a
+    real-time iteration: one Newton step, ``settings.rti``) or "fresh" (from scratch: an
+    obstacle appeared); ``t (N+1,)`` mission times, ``x (V, N+1, 6)``,
     ``u (V, N, 2)``; ``status`` of its solve, ``iterations``; ``seconds`` wall time and
     ``cpu_seconds`` process CPU time of the re-plan (data preparation, the compiled solves,
     the results to the host; compiles excluded; for the first plan ``seconds`` is the time in
@@ -175,6 +188,12 @@ class PlanRecord:
     route: str = ""
     #: (x, u) stacked on ``horizon`` steps of the plan's span: what the next re-plan is warm-started from
     seed: tuple = dataclasses.field(default=None, repr=False)
+    #: the regulator (horizon, m, n) on the same steps: the real-time iteration projects the shifted seed with it
+    seed_K: object = dataclasses.field(default=None, repr=False)
+    #: a real-time iteration (kind "rti"): wall seconds of its preparation and of its feedback
+    #: (``seconds`` is their sum); 0 for the other kinds
+    prepare_seconds: float = 0.0
+    feedback_seconds: float = 0.0
 
 
 @dataclasses.dataclass
@@ -258,7 +277,14 @@ class ReplanResult:
         re = self.plans[1:]
         wall = np.array([p.seconds for p in re]) if re else np.array([np.nan])
         cpu = np.array([p.cpu_seconds for p in re]) if re else np.array([np.nan])
-        warm = np.array([p.seconds for p in re if p.kind == "replan"]) if re else np.array([])
+        warm = np.array([p.seconds for p in re if p.kind in ("replan", "rti")]) if re else np.array([])
+        rti = [p for p in re if p.kind == "rti"]
+        rti_numbers = {}
+        if rti:
+            prep, fb = np.array([p.prepare_seconds for p in rti]), np.array([p.feedback_seconds for p in rti])
+            rti_numbers = dict(rti_steps=len(rti), replan_prepare_median_s=float(np.median(prep)),
+                               replan_prepare_worst_s=float(np.max(prep)),
+                               replan_feedback_median_s=float(np.median(fb)), replan_feedback_worst_s=float(np.max(fb)))
         statuses = {}
         for p in re:
             statuses[p.status] = statuses.get(p.status, 0) + 1
@@ -283,7 +309,8 @@ class ReplanResult:
         return dict(
             mission=self.mission.name, truth=self.truth.name, T=float(self.mission.T),
             period_s=s.period, horizon=s.horizon, max_iter=s.max_iter, min_remaining_s=s.min_remaining,
-            starts=s.starts, fresh_starts=s.fresh_starts, **first,
+            starts=s.starts, fresh_starts=s.fresh_starts, rti=bool(s.rti),
+            rti_stage=int(s.rti_stage) if s.rti else None, **rti_numbers, **first,
             replans=len(re), fresh_replans=sum(p.kind == "fresh" for p in re),
             rejected_replans=sum(not p.accepted for p in re), replan_status=statuses,
             replan_rate_hz=(1.0 / med) if med > 0 else None,
@@ -364,6 +391,33 @@ def _replan_program(problem, prev_x, prev_u, prev_t0, prev_T, *, options):
     """The warm-started, bounded re-plan: shift the previous plan, solve at the last stage."""
     gx, gu = shift_plan(prev_x, prev_u, prev_t0, prev_T, problem.params["t0"], problem.T)
     return solve(problem, (gx, gu), options=options)
+
+
+def shift_gains(K, t0_old, T_old, t0_new, T_new):
+    """A plan's regulator ``K (N, m, n)`` on ``t0_old + T_old·τ`` onto ``t0_new + T_new·τ`` as
+    :func:`shift_plan` shifts the inputs (linearly between the interval starts).  Pure JAX."""
+    N = K.shape[0]
+    tau = jnp.linspace(0.0, 1.0, N + 1)[:-1]
+    t_old, t_new = t0_old + T_old * tau, t0_new + T_new * tau
+    flat = jax.vmap(lambda col: jnp.interp(t_new, t_old, col), in_axes=1, out_axes=1)(K.reshape(N, -1))
+    return flat.reshape(K.shape)
+
+
+@functools.partial(jax.jit, static_argnames=("options", "stage"))
+def _rti_prepare_program(problem, prev_x, prev_u, prev_K, prev_t0, prev_T, mu, *, options, stage):
+    """The real-time iteration's preparation: the previous plan and its regulator shifted onto
+    the problem's grid, projected from the state it predicts there, the Newton LQ factorised
+    (:func:`pronto_jax.core.rti.prepare`)."""
+    t0, T = problem.params["t0"], problem.T
+    gx, gu = shift_plan(prev_x, prev_u, prev_t0, prev_T, t0, T)
+    return rti.prepare(problem, gx, gu, shift_gains(prev_K, prev_t0, prev_T, t0, T), options=options, stage=stage,
+                       mu=mu)
+
+
+@functools.partial(jax.jit, static_argnames=("options", "stage"))
+def _rti_feedback_program(problem, prep, *, options, stage):
+    """The real-time iteration's feedback from the measured state (:func:`pronto_jax.core.rti.feedback`)."""
+    return rti.feedback(problem, prep, options=options, stage=stage)
 
 
 @functools.partial(jax.jit, static_argnames=("f_plan", "f_forecast", "f_truth", "V", "samples", "max_steps"))
@@ -475,7 +529,13 @@ class _Loop:
         self.lo, self.hi = _bounds(self.p_truth["vehicles"], self.V)
         self.opts_fresh = build.options(self.plan_mission)
         self.opts_replan = self.opts_fresh.replace(first_stage=-1, max_iter=settings.max_iter)
+        if settings.rti:
+            S = len(self.opts_fresh.schedules(True)[0])
+            if not -S <= settings.rti_stage < S:
+                raise ValueError(f"rti_stage: expected a barrier stage of the mission's {S} "
+                                 f"(-{S} ... {S - 1}), got {settings.rti_stage}")
         self.compile_seconds = 0.0
+        self.rti_mu = 1e-2  # the real-time iteration's first Levenberg-Marquardt shift (rti_prepare)
 
     # -- planning --------------------------------------------------------------------------
     def known(self, t):
@@ -522,7 +582,8 @@ class _Loop:
                          known_obstacles=tuple(int(j) for j in np.flatnonzero(known)),
                          current_bias=self.bias.copy(), solution=(jnp.asarray(x), jnp.asarray(u), jnp.asarray(K)),
                          route=multistart.chosen_route(res),
-                         seed=tuple(jnp.asarray(a) for a in _onto(x, u, self.s.horizon)))
+                         seed=tuple(jnp.asarray(a) for a in _onto(x, u, self.s.horizon)),
+                         seed_K=jnp.asarray(_onto_gains(K, self.s.horizon)))
         return rec, res
 
     def fresh(self, t, x0, kind):
@@ -572,6 +633,55 @@ class _Loop:
         exe, cw, cc = self._exe(_replan_program, args, dict(options=self.opts_replan))
         return self._record("replan", t, known, exe(*args), (w0 + cw, c0 + cc))
 
+    def rti_prepare(self, t, prev, bias):
+        """The real-time iteration's preparation for the re-plan at ``t``, made before the state
+        there is measured: the plan ``prev`` and its regulator shifted onto ``[t, T]``, projected
+        from the state it predicts at ``t``, with the current correction ``bias`` known before
+        that state; ``(Prepared, wall s, CPU s)`` (compiles excluded)."""
+        w0, c0 = time.perf_counter(), time.process_time()
+        prob = _with(self.base, jnp.zeros(self.V * NX), jnp.asarray(self.T - t), self.params(t, bias))
+        px, pu = prev.seed
+        args = (prob, px, pu, prev.seed_K, jnp.asarray(prev.t0), jnp.asarray(self.T - prev.t0),
+                jnp.asarray(self.rti_mu))
+        exe, cw, cc = self._exe(_rti_prepare_program, args, dict(options=self.opts_fresh, stage=self.s.rti_stage))
+        if cw:  # compiled now: its first run (XLA's one-time set-up of the program) counted with the compile
+            cw, cc = cw + self._first_run(exe, args), cc
+        prep = jax.block_until_ready(exe(*args))
+        self._rti_problem = prob  # its data, for the feedback (which changes x0 and the current only)
+        wall, cpu = time.perf_counter() - w0 - cw, time.process_time() - c0 - cc
+        # the next preparation's first shift, as the solver carries it between iterations
+        # (solver._next_shift): smaller after a success, the largest tried after a failure
+        kind, shift = int(prep.kind), float(prep.shift)
+        self.rti_mu = (max(self.rti_mu / 10.0, SHIFT_MIN) if kind == DirectionKind.NEWTON else shift / 10.0
+                       if kind == DirectionKind.REGULARIZED else min(self.rti_mu * 10.0 ** (SHIFT_TRIES - 1), SHIFT_MAX))
+        return prep, wall, cpu
+
+    def _first_run(self, exe, args):
+        w0 = time.perf_counter()
+        jax.block_until_ready(exe(*args))
+        w = time.perf_counter() - w0
+        self.compile_seconds += w
+        return w
+
+    def rti_feedback(self, t, x0, prepared):
+        """The real-time iteration's feedback from the measured ``x0`` at ``t`` with the current
+        correction learnt up to ``t`` (its change since the preparation enters through the gaps,
+        :func:`pronto_jax.core.rti.feedback`); ``prepared``: :meth:`rti_prepare`'s triple.  A
+        :class:`PlanRecord` of kind "rti" whose times are both phases'."""
+        prep, prep_wall, prep_cpu = prepared
+        w0, c0 = time.perf_counter(), time.process_time()
+        prob = self._rti_problem  # the preparation's data, with the state and the current learnt since
+        prob = _with(prob, jnp.asarray(x0), prob.T, dict(prob.params, current_bias=jnp.asarray(self.bias)))
+        exe, cw, cc = self._exe(_rti_feedback_program, (prob, prep), dict(options=self.opts_fresh,
+                                                                        stage=self.s.rti_stage))
+        if cw:
+            cw = cw + self._first_run(exe, (prob, prep))
+        step = exe(prob, prep)
+        rec = self._record("rti", t, self.known(t), _Step(step.x, step.u, step.K, step.status, 1), (w0 + cw, c0 + cc))
+        rec.prepare_seconds, rec.feedback_seconds = prep_wall, rec.seconds
+        rec.seconds, rec.cpu_seconds = rec.seconds + prep_wall, rec.cpu_seconds + prep_cpu
+        return rec
+
     def _record(self, kind, t, known, sol, started, route=""):
         x, u, K = np.asarray(sol.x), np.asarray(sol.u), np.asarray(sol.K)
         status, iters = int(sol.status), int(sol.iterations)
@@ -585,7 +695,7 @@ class _Loop:
                           iterations=iters, seconds=wall, cpu_seconds=cpu, accepted=bool(ok),
                           known_obstacles=tuple(int(j) for j in np.flatnonzero(known)),
                           current_bias=self.bias.copy(), solution=(xs, us, jnp.asarray(K)), route=route,
-                          seed=(xs, us))
+                          seed=(xs, us), seed_K=jnp.asarray(K))
 
     # -- flying ----------------------------------------------------------------------------
     def fly(self, plan: PlanRecord, y0, t_a, t_b):
@@ -606,6 +716,27 @@ class _Loop:
             out.append((ts, ys, us, bool(ok)))
             y0 = ys[-1]
         return out, y0
+
+
+class _Step(NamedTuple):
+    """A real-time iteration's step as :meth:`_Loop._record` reads a solution."""
+
+    x: object
+    u: object
+    K: object
+    status: object
+    iterations: int
+
+
+def _onto_gains(K, N):
+    """A regulator ``K (M, m, n)`` onto ``N`` steps of its plan's span, as :func:`_onto`
+    interpolates the inputs; NumPy."""
+    M = K.shape[0]
+    if M == N:
+        return K
+    a, b = np.linspace(0.0, 1.0, M + 1)[:-1], np.linspace(0.0, 1.0, N + 1)[:-1]
+    flat = K.reshape(M, -1)
+    return np.stack([np.interp(b, a, col) for col in flat.T], axis=1).reshape((N,) + K.shape[1:])
 
 
 def _onto(x, u, N):
@@ -642,14 +773,16 @@ def replan(mission: Mission, truth: Optional[Mission] = None, *, period: float =
            horizon: int = DEFAULT_HORIZON, max_iter: int = DEFAULT_MAX_ITER,
            min_remaining: float = DEFAULT_MIN_REMAINING, samples: int = DEFAULT_SAMPLES,
            learn_current: bool = True, starts: Optional[int] = None, fresh_starts: int = DEFAULT_FRESH_STARTS,
-           progress: Optional[Callable] = None) -> ReplanResult:
+           rti: bool = False, rti_stage: int = DEFAULT_RTI_STAGE, progress: Optional[Callable] = None) -> ReplanResult:
     """Fly ``mission`` in ``truth`` (default: the mission itself) re-planning every ``period`` s.
 
     The first plan is the one ``pronto-jax solve`` returns for the mission
     (:func:`pronto_jax.missions.solve_mission`: its ``N`` steps, the multi-start with
     ``starts`` guesses); the re-plans have ``horizon`` steps, warm-started from the plan before
     them, or made from scratch (a multi-start of ``fresh_starts`` guesses where there are
-    classes to choose) when an obstacle appears.
+    classes to choose) when an obstacle appears.  With ``rti`` a warm re-plan is one real-time
+    iteration instead (:mod:`pronto_jax.core.rti`: prepared before the state is measured, then
+    fed back; the bounded solve in its stead where its step diverges).
 
     Args:
         mission: what the planner believes (an energy mission with a final time ``T``, no
@@ -657,8 +790,8 @@ def replan(mission: Mission, truth: Optional[Mission] = None, *, period: float =
         truth: the same vehicles (starts) and goals, with its own current, vehicle
             parameters and obstacles; an obstacle with ``appear_at`` is there from that
             time, and the planner learns of it then.  Its T, N, tuning are not used.
-        period, horizon, max_iter, min_remaining, samples, learn_current, starts, fresh_starts:
-            :class:`ReplanSettings` (``starts`` None: the mission's ``tuning.starts``).
+        period, horizon, max_iter, min_remaining, samples, learn_current, starts, fresh_starts, rti,
+            rti_stage: :class:`ReplanSettings` (``starts`` None: the mission's ``tuning.starts``).
         progress: called as ``progress(plan_record)`` after every plan.
 
     Returns a :class:`ReplanResult` (``summary()`` for the numbers; ``first_result`` the first
@@ -667,7 +800,7 @@ def replan(mission: Mission, truth: Optional[Mission] = None, *, period: float =
     """
     settings = ReplanSettings(period=period, horizon=horizon, max_iter=max_iter, min_remaining=min_remaining,
                               samples=samples, learn_current=learn_current, starts=starts,
-                              fresh_starts=fresh_starts)
+                              fresh_starts=fresh_starts, rti=rti, rti_stage=rti_stage)
     truth = mission if truth is None else truth
     _check_missions(mission, truth)
     if settings.min_remaining >= mission.T:
@@ -694,6 +827,7 @@ def replan(mission: Mission, truth: Optional[Mission] = None, *, period: float =
             segments += seg
             break
         drift0 = y[-2 * V:].copy()
+        bias_before = loop.bias.copy()  # what a real-time iteration's preparation knows
         seg, y = loop.fly(plan, y, t, t_next)
         segments += seg
         if settings.learn_current:  # the mean current error met over the period
@@ -701,7 +835,17 @@ def replan(mission: Mission, truth: Optional[Mission] = None, *, period: float =
         t, k = t_next, k + 1
         xm = y[:V * NX]
         newly = loop.known(t) & ~loop.known(plans[-1].t0)
-        rec = loop.fresh(t, xm, "fresh") if np.any(newly) else loop.warm(t, xm, plan)
+        if np.any(newly):
+            rec = loop.fresh(t, xm, "fresh")
+        elif settings.rti:
+            rec = loop.rti_feedback(t, xm, loop.rti_prepare(t, plan, bias_before))
+            if not rec.accepted:  # the step diverged: the bounded re-plan in its stead, in the same period
+                plans.append(rec)
+                if progress is not None:
+                    progress(rec)
+                rec = loop.warm(t, xm, plan)
+        else:
+            rec = loop.warm(t, xm, plan)
         plans.append(rec)
         if rec.accepted:
             plan = rec

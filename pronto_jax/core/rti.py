@@ -86,7 +86,7 @@ class Step(NamedTuple):
     K: jax.Array  # (N, m, n) its regulator (the one taken at ξ̂)
     status: jax.Array  # a Status: CONVERGED, MAX_ITERATIONS (one step taken) or DIVERGED
     step: jax.Array  # the step length taken
-    cost: jax.Array  # J of the new plan at the stage's barrier (inf when not finite)
+    cost: jax.Array  # J of the new plan at the stage's barrier (inf when not finite; NaN: one step, not evaluated)
 
 
 class _LQ(NamedTuple):
@@ -212,10 +212,9 @@ def feedback(problem: Problem, prep: Prepared, *, options: Optional[Options] = N
         return jnp.concatenate([xs, xN[None]]), us
 
     gammas = jnp.asarray(tuple(float(g) for g in steps))
-    if gammas.shape[0] == 1:
+    if gammas.shape[0] == 1:  # the cost is not needed (not evaluated: it is a third of the latency)
         x, u = trial(gammas[0])
-        gamma = gammas[0]
-        J = d.cost(x, u, eps, delta)
+        gamma, J = gammas[0], jnp.array(jnp.nan)
     else:
         xs, us = jax.vmap(trial)(gammas)
         Js = jax.vmap(lambda a, b: d.cost(a, b, eps, delta))(xs, us)
@@ -225,4 +224,5 @@ def feedback(problem: Problem, prep: Prepared, *, options: Optional[Options] = N
               & ~solver._diverged(x, data.divergence_threshold))
     small = prep.decrement < data.tol * jnp.maximum(1.0, jnp.abs(prep.cost))
     status = jnp.where(~finite, Status.DIVERGED, jnp.where(small, Status.CONVERGED, Status.MAX_ITERATIONS))
-    return Step(x=x, u=u, K=prep.K, status=status, step=gamma, cost=jnp.where(jnp.isfinite(J), J, jnp.inf))
+    cost = J if gammas.shape[0] == 1 else jnp.where(jnp.isfinite(J), J, jnp.inf)
+    return Step(x=x, u=u, K=prep.K, status=status, step=gamma, cost=cost)
