@@ -733,12 +733,14 @@ def cmd_replan(args) -> int:
         raise UsageError(f"--fresh-starts: expected an integer >= 1, got {args.fresh_starts}")
     settings = replan.ReplanSettings(period=args.period, horizon=args.horizon, max_iter=args.max_iter,
                                      min_remaining=args.min_remaining, learn_current=not args.no_learn_current,
-                                     starts=args.starts, fresh_starts=args.fresh_starts)
+                                     starts=args.starts, fresh_starts=args.fresh_starts, rti=args.rti)
     if args.json:
         _prepare_file(args.json)
     out = _prepare_dir(args.out or os.path.join("out", f"{name}-replan"))
+    how_re = ("one real-time iteration: prepared, then fed the measured state" if settings.rti
+              else f"at most {settings.max_iter} Newton iterations")
     say(f"{name}: {_describe(mission)}; truth {truth.name}; a re-plan every {settings.period:g} s "
-        f"({settings.horizon} steps, at most {settings.max_iter} Newton iterations)")
+        f"({settings.horizon} steps, {how_re})")
     starts = mission.tuning.starts if settings.starts is None else settings.starts
     how = f"a multi-start of {starts} starts" if multistart.applies(mission, starts) else "nothing to choose"
     say(f"the first plan as pronto-jax solve makes it ({mission.N} steps, {how}), then compiling the re-plans "
@@ -756,13 +758,17 @@ def cmd_replan(args) -> int:
     result = replan.replan(mission, truth, period=settings.period, horizon=settings.horizon,
                            max_iter=settings.max_iter, min_remaining=settings.min_remaining,
                            learn_current=settings.learn_current, starts=settings.starts,
-                           fresh_starts=settings.fresh_starts, progress=progress)
+                           fresh_starts=settings.fresh_starts, rti=settings.rti, progress=progress)
     say(f"flown in {time.perf_counter() - t0:.1f} s wall time")
     s = result.summary()
     if s.get("first_plan_energy_wh") is not None:
         say(f"first plan: {s['first_plan_energy_wh']:.4f} Wh in the forecast, {result.first_result.message}")
     say(f"{s['replans']} re-plans: median {s['replan_median_s'] * 1e3:.1f} ms ({s['replan_rate_hz']:.0f} per s), "
         f"worst {s['replan_worst_s'] * 1e3:.1f} ms; CPU median {s['replan_cpu_median_s'] * 1e3:.1f} ms")
+    if s.get("rti_steps"):
+        say(f"real-time iterations: preparation median {s['replan_prepare_median_s'] * 1e3:.2f} ms, feedback "
+            f"(measured state to new plan) median {s['replan_feedback_median_s'] * 1e3:.2f} ms, worst "
+            f"{s['replan_feedback_worst_s'] * 1e3:.2f} ms")
     say(f"terminal position error {s['terminal_position_error_m']:.3f} m (without re-planning "
         f"{s['open_loop_terminal_position_error_m']:.3f} m), heading {s['terminal_heading_error_deg']:.2f} deg, "
         f"energy {s['energy_wh']:.4f} Wh")
@@ -982,6 +988,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="grid steps of every re-plan (default 100; the first plan has the mission's N, as solve)")
     p.add_argument("--max-iter", type=_integer, default=5, dest="max_iter", metavar="K",
                    help="Newton iterations of a warm-started re-plan (default 5)")
+    p.add_argument("--rti", action="store_true",
+                   help="re-plan by the real-time iteration: one projected Newton step per period, prepared "
+                        "(linearisation, Hessians, Riccati factorisation) before the state is measured, then "
+                        "fed the measured state (one sweep and one projection); --max-iter is then the bounded "
+                        "re-plan's, taken only where a step diverges")
     p.add_argument("--min-remaining", type=float, default=2.0, dest="min_remaining", metavar="S",
                    help="no re-plan with less than S seconds left (default 2)")
     p.add_argument("--no-learn-current", action="store_true", dest="no_learn_current",
