@@ -200,6 +200,9 @@ def main(argv=None) -> int:
     if not args.no_replan and not q:
         from . import replan as replan_mod
         res["replan"] = guarded("replan", lambda: replan_mod.bench_replan(args.out, log=log))
+        from . import replan_rti as replan_rti_mod  # PRONTO RTI, the bounded re-plan and acados SQP-RTI
+        res["replan_rti"] = guarded("replan_rti", lambda: replan_rti_mod.bench(args.out, acados=not args.no_acados,
+                                                                               log=log))
     if args.against:
         res["against"] = guarded("against", lambda: against_mod.compare(
             args.against, rounds=args.against_rounds, repeats=max(repeats, 3), startup=do_startup, log=log))
@@ -208,6 +211,8 @@ def main(argv=None) -> int:
         res["targets"].append(ttp_mod.target(res["time_to_plan"]))
     if "replan" in res:
         res["targets"].append(replan_mod.target(res["replan"]))
+    if "replan_rti" in res:
+        res["targets"].append(replan_rti_mod.target(res["replan_rti"]))
     if "robust" in res:
         res["targets"].append(robust_mod.target(res["robust"]))
     res["meta"]["total_seconds"] = time.perf_counter() - t_start
@@ -221,6 +226,8 @@ def main(argv=None) -> int:
         md += "\n\n" + ttp_mod.markdown(res["time_to_plan"])
     if res.get("replan"):
         md += "\n\n" + replan_mod.markdown(res["replan"])
+    if res.get("replan_rti"):
+        md += "\n\n" + replan_rti_mod.markdown(res["replan_rti"])
     if res.get("robust"):
         md += "\n\n" + robust_mod.markdown(res["robust"])
     if res.get("against"):
