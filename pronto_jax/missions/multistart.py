@@ -48,7 +48,7 @@ from pronto_jax.core.solution import status_name
 from pronto_jax.core import solver
 from pronto_jax.core.solver import coarsen_guess
 from pronto_jax.vehicles import medusa
-from pronto_jax.missions import build, plan, roadmap
+from pronto_jax.missions import build, plan
 from pronto_jax.missions.spec import Mission, check_number
 
 #: The coarse grid has at least this many steps (the largest factor of N that leaves them).
@@ -217,6 +217,7 @@ def start_guess(mission: Mission, T, start: Optional[Start], *, x0=None, goals=N
     """The guess curve of a start (:func:`.roadmap.guess` along a roadmap class's paths, else
     :func:`build.guess` with the start's bumps; the default guess for None)."""
     if start is not None and start.road is not None:
+        from pronto_jax.missions import roadmap
         return roadmap.guess(mission, T, start.road, x0=x0, goals=goals)
     return build.guess(mission, T, x0=x0, goals=goals, bumps=None if start is None else start.bumps)
 
@@ -229,8 +230,10 @@ def starts_of(mission: Mission, starts: int, *, x0=None, goals=None, objective=N
     cost for ``objective`` at ``T``, default the mission's; no padding: fewer where it finds
     fewer), the rest ranked out before any solve."""
     decs = decisions(mission, x0=x0, goals=goals)
-    if roadmap.wanted(mission, decs, starts):
-        road = roadmap.classes(mission, decs, x0=x0, goals=goals, objective=objective, T=T, k=starts)
+    if starts > 1 and 2 ** len(decs) > starts:  # imported only where it may be wanted
+        from pronto_jax.missions import roadmap
+        road = roadmap.classes(mission, decs, x0=x0, goals=goals, objective=objective, T=T, k=starts) \
+            if roadmap.wanted(mission, decs, starts) else []
         if road:
             return decs, [Start(c.sides, None, "roadmap", rank=c.rank, road=c) for c in road]
     V = mission.n_vehicles
@@ -659,6 +662,7 @@ def _road_fields(start: Start) -> dict:
     """A candidate's ``rank`` and ``road`` (the roadmap's paths as drawn) from its start."""
     if start.road is None:
         return {}
+    from pronto_jax.missions import roadmap
     return dict(rank=start.rank, road=roadmap.drawn(start.road))
 
 
