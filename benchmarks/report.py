@@ -191,11 +191,18 @@ def markdown(res) -> str:
                  cell(r["pronto_warm_cpu_s"]), r["pronto_iterations"], cell(r["pronto_per_iteration_s"] * 1e3),
                  cell(r.get("ipopt_warm_median_s")), cell(r.get("ipopt_warm_cpu_s")), cell(r.get("ipopt_iterations")),
                  f"{cell(r.get('ipopt_over_pronto'))} / {cell(r.get('ipopt_over_pronto_cpu'))}",
-                 cell(r.get("rel_diff"), ".1e"), cell(r["min_constraint"])] for r in sc["vehicles"]]
+                 cell(r.get("rel_diff"), ".1e"), cell(r["min_constraint"]),
+                 f"{r['all_pairs_constraints']} / {cell(r['all_pairs_per_iteration_s'] * 1e3)} / "
+                 f"{cell(r['all_pairs_over_culled'])}" if r.get("all_pairs_per_iteration_s") else ""]
+                for r in sc["vehicles"]]
         out += ["## Scaling with the number of vehicles (a row transiting in parallel, D_v = 3 m, "
                 "Example 1's current, T = 33 s)", "",
+                "The PRONTO columns cull the pairs whose guess paths stay 3 D_v apart (only neighbours "
+                "are constraints, `tuning.cull_distance`); the last column solves the same row with every "
+                "pair a constraint: its k, ms per iteration, and that over the culled row's.", "",
                 table(["V", "N", "n/k", "PRONTO compile s", "PRONTO warm s", "PRONTO CPU s", "iter", "ms/iter",
-                        "IPOPT warm s", "IPOPT CPU s", "IPOPT iter", "IPOPT/PRONTO (wall / CPU)", "rel. diff", "min c"],
+                        "IPOPT warm s", "IPOPT CPU s", "IPOPT iter", "IPOPT/PRONTO (wall / CPU)", "rel. diff", "min c",
+                        "every pair: k / ms/iter / ratio"],
                        rows), ""]
     if sc.get("batch"):
         b = sc["batch"]

@@ -316,3 +316,27 @@ def test_figures_draw_the_links_and_their_ranges(groups_plan):
     assert len(lengths) == 3
     np.testing.assert_allclose(lengths[1].get_ydata(), _gap(groups_plan.x, 1, 2))
     assert [ln.get_ydata()[0] for ln in rng.lines if ln.get_gid() == "limit"] == [RANGE]
+
+
+def circle(V=6, radius=15.0):
+    """Issue 30's fleet: ``V`` vehicles on a circle swapping to the opposite points (energy, T = 40 s,
+    3 m apart), every straight route through the centre."""
+    vs = []
+    for k in range(V):
+        a = 2 * math.pi * k / V
+        p = (radius * math.cos(a), radius * math.sin(a))
+        vs.append(Vehicle((p[0], p[1], a + math.pi), (-p[0], -p[1], a + math.pi), name=f"m{k + 1}"))
+    return Mission(vehicles=tuple(vs), T=40.0, vehicle_distance=3.0, name=f"circle{V}")
+
+
+@pytest.mark.slow
+def test_six_vehicles_swap_places_on_a_circle():
+    res = solve_mission(circle())
+    assert res.valid, res.message
+    assert res.total_energy_wh <= 12.5503 + 1e-4  # the issue's 12.55 Wh (12.5503 before this change)
+    assert res.min_vehicle_separation_m >= 3.0 and res.min_vehicle_separation_resim_m >= 3.0
+    pos = res.x[:, :, :2]
+    close = sum(np.min(np.linalg.norm(pos[i] - pos[j], axis=-1)) < 1.5 * 3.0 for i in range(6) for j in range(i + 1, 6))
+    assert res.message.count("give way") == close  # the pairs that meet named, the others counted
+    if close < 15:
+        assert f"({15 - close} other pair" in res.message

@@ -26,6 +26,7 @@ import sys
 import threading
 import time
 
+from pronto_jax.runtime import setup
 from pronto_jax.runtime.io import atomic_path, write_json, write_text
 
 PROG = "pronto-jax"
@@ -335,6 +336,14 @@ def _report(say, result):
         say(f"obstacle clearance (beyond the safety circle) {result.min_obstacle_clearance_m:.3f} m")
     if result.min_vehicle_separation_m is not None:
         say(f"closest approach between vehicles {result.min_vehicle_separation_m:.3f} m")
+    if getattr(result.mission, "communication", None) is not None:
+        cs = result.summary()["communication"]
+        worst = min(cs["links"], key=lambda ln: ln["min_link_margin_m"] if ln["min_link_margin_m"] is not None
+                    else float("inf"), default=None)
+        if worst is not None and worst["min_link_margin_m"] is not None:
+            say(f"communication ({cs['graph']}, range {cs['range_m']:g} m): {len(cs['links'])} links, the tightest "
+                f"{worst['link']} with {worst['min_link_margin_m']:.3f} m to spare (re-simulated "
+                f"{worst['min_link_margin_resim_m']:.3f} m)")
     if result.mission.formation is not None:
         say(f"largest formation error {float(result.formation_error().max()):.3f} m "
             f"(re-simulated {float(result.formation_error(resim=True).max()):.3f} m; "
@@ -1015,6 +1024,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    setup.configure()  # the compilation cache (PRONTO_JAX_CACHE) and the rest, before any compile
     _INTERRUPTED.clear()
     own = threading.current_thread() is threading.main_thread() and \
         signal.getsignal(signal.SIGINT) is signal.default_int_handler

@@ -98,13 +98,13 @@ def guess_paths(mission, bumps, samples: int = SAMPLES):
 # -- pair culling -----------------------------------------------------------------------------------
 def kept_pairs(mission, paths) -> Optional[tuple]:
     """The pairs of vehicles (i < j) kept as separation constraints, or None for every pair (no
-    culling: one vehicle, no vehicle distance, ``tuning.cull_distance = 0``, or every pair comes
-    close).  A pair is kept when its guess paths ``paths = (t, positions (K, V, 2))``
+    culling: one vehicle, no vehicle distance, ``tuning.cull_distance = 0``, a way-point mission,
+    or every pair comes close).  A pair is kept when its guess paths ``paths = (t, positions (K, V, 2))``
     (:func:`guess_paths`), at the same times, come within ``cull_distance · D_v``, or its
     straight routes do."""
     V, Dv = mission.n_vehicles, mission.vehicle_distance
     k = float(getattr(mission.tuning, "cull_distance", 0.0))
-    if V < 2 or Dv is None or k <= 0:
+    if V < 2 or Dv is None or k <= 0 or mission.waypoints:  # way-points: the legs' and routes' own guesses
         return None
     _, pos = paths
     starts = np.array([v.start for v in mission.vehicles], dtype=float)[:, :2]
