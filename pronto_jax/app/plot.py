@@ -681,7 +681,7 @@ def replan_compare(results: dict, *, title: Optional[str] = None):
     if not labels:
         raise ValueError("results: expected at least one labelled ReplanResult")
     k = len(labels)
-    fig = Figure(figsize=(5.2 * k, 8.0), layout="constrained")
+    fig = Figure(figsize=(5.2 * k, 6.4), layout="constrained")
     FigureCanvasAgg(fig)
     grid = fig.add_gridspec(2, k, height_ratios=(1.25, 1.0))
     tops = [fig.add_subplot(grid[0, j]) for j in range(k)]
@@ -691,9 +691,13 @@ def replan_compare(results: dict, *, title: Optional[str] = None):
         replan_paths(r, ax=ax, title=f"{lab}: {s['replans']} re-plans, {s['terminal_position_error_m']:.2f} m off, "
                                      f"{s['energy_wh']:.3f} Wh")
     lims = np.array([[*ax.get_xlim(), *ax.get_ylim()] for ax in tops])
+    handles, names = tops[0].get_legend_handles_labels()
     for ax in tops:
         ax.set_xlim(lims[:, 0].min(), lims[:, 1].max())
         ax.set_ylim(lims[:, 2].min(), lims[:, 3].max())
+        if ax.get_legend() is not None:
+            ax.get_legend().remove()
+    fig.legend(handles, names, loc="outside lower center", ncol=min(len(names), 8), fontsize=8)
     ax = fig.add_subplot(grid[1, :])
     for j, lab in enumerate(labels):
         re = results[lab].plans[1:]

@@ -543,13 +543,15 @@ class _Loop:
 
     def params(self, t, bias=None):
         bias = self.bias if bias is None else bias
-        p = dict(self.base.params, t0=jnp.asarray(float(t)), current_bias=jnp.asarray(bias))
+        # host arrays to the device by device_put: jnp.asarray compiles a conversion per new shape
+        # (tens of ms on the first re-plan)
+        p = dict(self.base.params, t0=jnp.asarray(float(t)), current_bias=jax.device_put(np.asarray(bias, float)))
         if self.obstacles:
             ob = np.asarray(self.base.params["obstacles"]).copy()
             unknown = np.zeros(ob.shape[0], bool)  # rows past the real obstacles: the bucket's padding
             unknown[:len(self.obstacles)] = ~self.known(t)
             ob[unknown, :2] = PARKED
-            p["obstacles"] = jnp.asarray(ob)
+            p["obstacles"] = jax.device_put(ob)
         return p
 
     def _exe(self, fn, args, static):
@@ -639,7 +641,7 @@ class _Loop:
         from the state it predicts at ``t``, with the current correction ``bias`` known before
         that state; ``(Prepared, wall s, CPU s)`` (compiles excluded)."""
         w0, c0 = time.perf_counter(), time.process_time()
-        prob = _with(self.base, jnp.zeros(self.V * NX), jnp.asarray(self.T - t), self.params(t, bias))
+        prob = _with(self.base, jax.device_put(np.zeros(self.V * NX)), jnp.asarray(self.T - t), self.params(t, bias))
         px, pu = prev.seed
         args = (prob, px, pu, prev.seed_K, jnp.asarray(prev.t0), jnp.asarray(self.T - prev.t0),
                 jnp.asarray(self.rti_mu))
@@ -671,7 +673,8 @@ class _Loop:
         prep, prep_wall, prep_cpu = prepared
         w0, c0 = time.perf_counter(), time.process_time()
         prob = self._rti_problem  # the preparation's data, with the state and the current learnt since
-        prob = _with(prob, jnp.asarray(x0), prob.T, dict(prob.params, current_bias=jnp.asarray(self.bias)))
+        prob = _with(prob, jax.device_put(np.asarray(x0, float)), prob.T,
+                     dict(prob.params, current_bias=jax.device_put(np.asarray(self.bias, float))))
         exe, cw, cc = self._exe(_rti_feedback_program, (prob, prep), dict(options=self.opts_fresh,
                                                                         stage=self.s.rti_stage))
         if cw:
