@@ -340,3 +340,29 @@ def test_six_vehicles_swap_places_on_a_circle():
     assert res.message.count("give way") == close  # the pairs that meet named, the others counted
     if close < 15:
         assert f"({15 - close} other pair" in res.message
+
+
+def test_after_solve_chooses_the_tree_again_on_an_invalid_plan():
+    m = two_groups()
+    assert [(ln.a, ln.b) for ln in build.mission_links(m)] == [(0, 1), (1, 2), (2, 3)]
+
+    class Plan:  # an invalid plan in which vehicle 1 crossed over to the far group's side
+        def __init__(self, valid, energy):
+            self.t = np.linspace(0.0, 50.0, 11)
+            self.x = np.zeros((4, 11, 6))
+            self.x[:, :, 0] = self.t / 50.0 * 50.0
+            self.x[:, :, 1] = np.array([37.0, 6.0, 34.0, 40.0])[:, None]
+            self.resim_x, self.valid, self.message = self.x, valid, "not valid" if not valid else "valid plan"
+            self.solves, self.compile_seconds, self.solve_seconds, self.total_energy_wh = 1, 1.0, 1.0, energy
+
+    seen = []
+
+    def resolve(mission):
+        seen.append(mission.communication.tree)
+        return Plan(True, 30.0)
+
+    assert fleet.after_solve(m, Plan(True, 29.0), resolve).message == "valid plan" and not seen  # valid: kept
+    out = fleet.after_solve(m, Plan(False, 29.0), resolve)
+    want = comms.spanning_tree(np.abs(np.subtract.outer([37.0, 6.0, 34.0, 40.0], [37.0, 6.0, 34.0, 40.0])))
+    assert seen == [tuple(want)] and set(want) == {(0, 2), (0, 3), (1, 2)}
+    assert out.valid and "links re-chosen on the first plan" in out.message and out.solves == 2
