@@ -57,7 +57,7 @@ class EnergyCase:
 
 @dataclasses.dataclass(frozen=True)
 class TimeCase:
-    """A minimum-time search (``pronto_jax.missions.plan.solve_time``)."""
+    """A minimum-time search (``pronto_jax.missions.mintime.solve_time``)."""
 
     name: str
     description: str

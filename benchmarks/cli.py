@@ -114,12 +114,14 @@ def main(argv=None) -> int:
             return 2
     BUDGET_S[0] = float(args.budget)
     t_start = time.perf_counter()
-    if not args.persistent_cache:
-        os.environ["PRONTO_JAX_CACHE"] = "off"  # read when pronto_jax is first imported
     import jax
-    import pronto_jax  # noqa: F401
-    if not args.persistent_cache and jax.config.jax_compilation_cache_dir:
-        jax.config.update("jax_compilation_cache_dir", None)  # pronto_jax was imported before main()
+    import pronto_jax
+
+    if not args.persistent_cache:
+        os.environ["PRONTO_JAX_CACHE"] = "off"  # for this process and the ones it starts
+        if jax.config.jax_compilation_cache_dir:  # a cache set up before main()
+            jax.config.update("jax_compilation_cache_dir", None)
+    pronto_jax.configure()
     from . import cases as cases_mod
 
     q = args.quick

@@ -1,5 +1,5 @@
 """The minimum-time cases of ``pronto-bench``: PRONTO's free-final-time solve (one solve, T a
-decision variable: ``missions.mintime``) and its search over T (``plan.solve_time``) against
+decision variable: ``missions.mintime``) and its search over T (``mintime.solve_time``) against
 IPOPT with free final time, on PRONTO's free-time problem (``ipopt-free-time``: the same discrete
 problem) and on the thesis's ``min T`` with exact terminal pose (``ipopt-hard-free-time``).
 """
@@ -12,12 +12,12 @@ from .timing import enough, log, stats
 
 
 def bench_time_case(case, *, repeats, N=None, ipopt=True, search=True) -> dict:
-    """The minimum-time case (a :class:`pronto_bench.cases.TimeCase`): ``plan.solve_time``
+    """The minimum-time case (a :class:`pronto_bench.cases.TimeCase`): ``mintime.solve_time``
     with each search strategy (first call, then warm calls; ``search=False`` skips them), the
     free-T solve, and IPOPT with free final time as a reference."""
     import numpy as np
 
-    from pronto_jax.missions import build, plan
+    from pronto_jax.missions import build, mintime, plan
 
     from . import peers
     mis = case.mission(N)
@@ -36,16 +36,16 @@ def bench_time_case(case, *, repeats, N=None, ipopt=True, search=True) -> dict:
     # both search strategies (plan.search_strategy: "auto" picks bisection on a CPU)
     searches = (("pronto-search-bisect", "bisect"), ("pronto-search-batch", "batch")) if search else ()
     for key, strategy in searches:
-        log(f"{case.name}: plan.solve_time(strategy={strategy!r}) (first call compiles), then {repeats} warm calls")
+        log(f"{case.name}: mintime.solve_time(strategy={strategy!r}) (first call compiles), then {repeats} warm calls")
         t0 = time.perf_counter()
-        res = plan.solve_time(mis, strategy=strategy)
+        res = mintime.solve_time(mis, strategy=strategy)
         first = time.perf_counter() - t0
         times, cpu = [], []
         for _ in range(max(1, repeats)):
             if times and enough(times + [first]):
                 break
             t0, c0 = time.perf_counter(), time.process_time()
-            res = plan.solve_time(mis, strategy=strategy)
+            res = mintime.solve_time(mis, strategy=strategy)
             times.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
         st = stats(times, cpu)
@@ -117,7 +117,7 @@ def _ipopt_min_time(mis, repeats, T_guess=25.0):
 
 def _pronto_free_time(mis, name, repeats) -> dict:
     """PRONTO's minimum time in one solve (T free): the bare solve timed like IPOPT's (warm calls
-    of the compiled solve from the mission's guess), and the verified plan (``plan.solve_time``)."""
+    of the compiled solve from the mission's guess), and the verified plan (``mintime.solve_time``)."""
     import jax
 
     import pronto_jax as pj
@@ -140,9 +140,9 @@ def _pronto_free_time(mis, name, repeats) -> dict:
         times.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
     st = stats(times, cpu)
-    res = plan.solve_time(mis)  # the verified plan (compiles its own program once)
+    res = mintime.solve_time(mis)  # the verified plan (compiles its own program once)
     t0 = time.perf_counter()
-    res = plan.solve_time(mis)
+    res = mintime.solve_time(mis)
     plan_s = time.perf_counter() - t0
     hist = sol.history
     trials = int(jax.numpy.sum(hist.trials[: int(sol.iterations)]))

@@ -27,12 +27,12 @@ def main(argv=None) -> int:
     import pronto_jax  # noqa: F401
     from pronto_jax.app import examples
     from pronto_jax.app.cli import freeze_imports, import_in_background
-    from pronto_jax.missions import plan
+    from pronto_jax.missions import mintime, plan
     t_import = time.perf_counter() - T0
     freeze_imports()  # as `make run` does
     plotting = import_in_background("pronto_jax.app.plot")  # as `make run` does: while XLA compiles
     if objective == "time":
-        res = plan.solve_time(examples.example1("time"))
+        res = mintime.solve_time(examples.example1("time"))
     else:
         res = plan.solve_energy(examples.example1("energy", T=33.0))
     t_solve = time.perf_counter() - T0

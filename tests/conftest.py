@@ -21,6 +21,10 @@ import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
+import pronto_jax  # noqa: E402
+
+pronto_jax.configure()  # the persistent compilation cache, as the applications have it
+
 #: Session fixtures that solve a mission, by the xdist group of the tests that use them.  A
 #: test that uses any of them runs in that group (one worker), unless it names its own group.
 SHARED_SOLVES = {
@@ -79,10 +83,10 @@ def ex1_time():
     """Example 1, minimum time (the CPU's bisection search); with the number of traces of the
     mission programs during the search."""
     from pronto_jax.app import examples
-    from pronto_jax.missions import plan
+    from pronto_jax.missions import mintime, plan
 
     before = sum(plan.TRACE_COUNT.values())
-    res = plan.solve_time(examples.example1("time"), strategy="bisect")  # the search (free T: test_free_time)
+    res = mintime.solve_time(examples.example1("time"), strategy="bisect")  # the search (free T: test_free_time)
     return res, sum(plan.TRACE_COUNT.values()) - before
 
 

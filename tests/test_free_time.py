@@ -264,8 +264,8 @@ def _ipopt_T(mis):
 
 
 def _check_min_time(mis):
-    from pronto_jax.missions import plan
-    res = plan.solve_time(mis)  # objective "time": the free-T solve by default
+    from pronto_jax.missions import mintime
+    res = mintime.solve_time(mis)  # objective "time": the free-T solve by default
     assert res.valid, res.message
     assert res.solves == 1 and res.summary()["solves"] == 1
     assert res.searched_T is None
@@ -303,10 +303,10 @@ def test_min_time_cross_checked_by_the_bisection_search():
     """The search over T (smallest T whose fixed-T plan is valid, a different problem: soft terminal
     penalty, 0.5 m / 10° validity) lands near the one-solve minimum time and counts its solves."""
     from pronto_jax.app import examples
-    from pronto_jax.missions import plan
+    from pronto_jax.missions import mintime
     mis = examples.example1("time", N=100)
-    free_res = plan.solve_time(mis)
-    search = plan.solve_time(mis, strategy="bisect")
+    free_res = mintime.solve_time(mis)
+    search = mintime.solve_time(mis, strategy="bisect")
     assert search.valid and free_res.valid
     assert search.solves == len(search.searched_T) > 1
     assert search.summary()["solves"] == search.solves

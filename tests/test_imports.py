@@ -174,3 +174,69 @@ def test_layer_rule_finds_an_upward_import(tmp_path):
     graph = import_graph(tmp_path / "pkg", "pkg")
     assert layer_violations(graph, "pkg", ["core", "app"]) == [("pkg.core.options", "pkg"),
                                                                ("pkg.core.solver", "pkg.app.cli")]
+
+
+_MUTATORS = {"update", "setdefault", "append", "extend", "add", "insert", "register", "__setitem__"}
+
+
+def import_time_registrations(package_dir: pathlib.Path, package: str) -> list:
+    """``[(module, line)]`` where a module, when imported, fills in another module's state: a
+    top-level assignment to ``mod.NAME`` / ``mod.NAME[...]`` or a call ``mod.NAME.update(...)``
+    (and the other mutators) on a module ``mod`` of the package that it imported, or the same on a
+    name it imported from one (``from .a import RULES; RULES["x"] = f``)."""
+    modules = module_files(package_dir, package)
+    found = []
+    for name, path in modules.items():
+        tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+        is_pkg = path.name == "__init__.py"
+        here = name if is_pkg else name.rpartition(".")[0]
+        mods, names = set(), set()  # names bound to the package's modules / to objects of them
+        for node in tree.body:
+            if isinstance(node, ast.Import):
+                mods |= {(a.asname or a.name.split(".")[0]) for a in node.names if a.name in modules}
+            elif isinstance(node, ast.ImportFrom):
+                base = here.split(".")[: len(here.split(".")) - (node.level - 1)] if node.level else []
+                src = ".".join(base + ([node.module] if node.module else [])) if node.level else (node.module or "")
+                if src != package and not src.startswith(package + "."):
+                    continue
+                for a in node.names:
+                    (mods if f"{src}.{a.name}" in modules else names).add(a.asname or a.name)
+
+        def rooted(expr):
+            attrs = 0
+            while isinstance(expr, (ast.Attribute, ast.Subscript)):
+                attrs += isinstance(expr, ast.Attribute)
+                expr = expr.value
+            return isinstance(expr, ast.Name) and ((expr.id in mods and attrs >= 1) or expr.id in names)
+
+        for node in tree.body:
+            targets = []
+            if isinstance(node, ast.Assign):
+                targets = node.targets
+            elif isinstance(node, (ast.AugAssign, ast.AnnAssign)):
+                targets = [node.target]
+            if any(isinstance(t, (ast.Attribute, ast.Subscript)) and rooted(t) for t in targets):
+                found.append((name, node.lineno))
+            if isinstance(node, ast.Expr) and isinstance(node.value, ast.Call):
+                f = node.value.func
+                if isinstance(f, ast.Attribute) and f.attr in _MUTATORS and rooted(f.value):
+                    found.append((name, node.lineno))
+    return found
+
+
+def test_no_module_fills_in_another_at_import():
+    found = import_time_registrations(ROOT / "pronto_jax", "pronto_jax")
+    assert not found, "registries filled at import: " + ", ".join(f"{m}:{n}" for m, n in found)
+
+
+@pytest.mark.parametrize("text", ["from . import a\na.RULES['x'] = 1\n", "from . import a\na.RULES.update(x=1)\n",
+                                  "import pkg.a as a\na.HOOK = print\n", "from .a import RULES\nRULES['x'] = 1\n"])
+def test_registration_finder_finds_a_registry(tmp_path, text):
+    _write(tmp_path, {"pkg/__init__.py": "", "pkg/a.py": "RULES = {}\n", "pkg/b.py": text})
+    assert import_time_registrations(tmp_path / "pkg", "pkg") == [("pkg.b", 2)]
+
+
+def test_registration_finder_accepts_own_state(tmp_path):
+    _write(tmp_path, {"pkg/__init__.py": "", "pkg/a.py": "RULES = {}\nRULES['x'] = 1\n",
+                      "pkg/b.py": "from . import a\nLOCAL = {}\nLOCAL.update(a.RULES)\nx = a.RULES['x']\n"})
+    assert import_time_registrations(tmp_path / "pkg", "pkg") == []

@@ -12,7 +12,7 @@ import pytest
 
 from pronto_jax.app import examples
 from pronto_jax.ocean.currents import Current
-from pronto_jax.missions import build, multistart as ms, plan, solve_mission
+from pronto_jax.missions import build, mintime, multistart as ms, plan, solve_mission
 from pronto_jax.missions.file import loads_mission, mission_to_toml
 from pronto_jax.missions.spec import Mission, Obstacle, Tuning, Vehicle
 from pronto_jax.vehicles import medusa
@@ -241,7 +241,7 @@ def test_example3_both_ways_of_giving_way():
     # than the default start's search over T (whose resolution leaves T above the optimum)
     tm = examples.example3("time").replace(N=200)
     fast = ms.solve_time(tm, starts=2)
-    single = plan.solve_time(tm, strategy="bisect")
+    single = mintime.solve_time(tm, strategy="bisect")
     assert fast.valid and single.valid
     assert fast.T <= single.T + 1e-9 and fast.searched_T is None and fast.solves <= 2
     assert {c.route for c in fast.candidates} == {"vehicles 1-2 give way to starboard", "vehicles 1-2 give way to port"}

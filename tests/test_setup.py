@@ -55,3 +55,30 @@ def test_fast_compile_respects_the_user(env, expect, monkeypatch):
 @pytest.mark.parametrize("env, expect", USER_FLAGS)
 def test_fast_compile_respects_the_user_in_a_fresh_process(env, expect):
     assert _probe(**env)["flags"] == expect
+
+
+_SIDE_EFFECTS = """
+import json, os, sys
+import jax
+before = dict(cache=jax.config.jax_compilation_cache_dir, eqx=os.environ.get("EQX_ON_ERROR"))
+import pronto_jax
+from pronto_jax.runtime import exec_cache
+after_import = dict(cache=jax.config.jax_compilation_cache_dir, eqx=os.environ.get("EQX_ON_ERROR"),
+                    listening=bool(exec_cache._LISTENING), x64=bool(jax.config.jax_enable_x64),
+                    heavy=[m for m in ("diffrax", "equinox", "matplotlib", "optax") if m in sys.modules])
+pronto_jax.configure()
+after = dict(cache=jax.config.jax_compilation_cache_dir, eqx=os.environ.get("EQX_ON_ERROR"))
+print(json.dumps(dict(before=before, after_import=after_import, after=after)))
+"""
+
+
+def test_import_sets_up_nothing_but_float64_and_the_compile_flags(tmp_path):
+    """``import pronto_jax``: x64 and XLA_FLAGS only; the compilation cache, EQX_ON_ERROR and the
+    cache-hit listener come with ``configure()`` (the applications, the mission layer)."""
+    env = {k: v for k, v in os.environ.items() if k != "EQX_ON_ERROR"}
+    env["PRONTO_JAX_CACHE"] = str(tmp_path / "cache")
+    out = subprocess.run([sys.executable, "-c", _SIDE_EFFECTS], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["after_import"] == dict(cache=None, eqx=None, listening=False, x64=True, heavy=[])
+    assert got["after"] == dict(cache=str(tmp_path / "cache"), eqx="nan")

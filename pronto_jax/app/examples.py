@@ -64,7 +64,7 @@ def example3(objective: str = "time", T: float | None = None, N: int = 400) -> M
 def example3_minimum_time(N: int = 400) -> float:
     """Minimum time of Example 3 (s), computed once per process (the bisection search's smallest
     valid T, the definition the energy scenario's horizon has used)."""
-    from pronto_jax.missions.plan import solve_time
+    from pronto_jax.missions.mintime import solve_time
     res = solve_time(example3("time", N=N), strategy="bisect")
     if not res.valid:
         raise RuntimeError(f"example3: the minimum-time search found no valid plan ({res.message})")

@@ -53,6 +53,9 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="out", help="output directory (default: out)")
     args = ap.parse_args(argv)
+    from pronto_jax.runtime import setup
+
+    setup.configure()
     try:
         return run(args.out)
     except KeyboardInterrupt:

@@ -74,7 +74,7 @@ def programs(vehicles: Iterable[int] = (1, 2, 3), obstacles: Iterable[int] = (0,
     one the free-time solve with its coarse start (``strategy`` ``"auto"`` or ``"free"``: what
     :func:`pronto_jax.missions.solve_mission` runs, a multi-start's sweep included) or the
     steps of a search over T (``"bisect"``, ``"batch"`` with ``batch``: those of
-    :func:`pronto_jax.missions.plan.solve_time`).
+    :func:`pronto_jax.missions.mintime.solve_time`).
 
     Raises ``ValueError`` naming the argument for bad input, or for a grid too large for
     this machine's memory.

@@ -60,6 +60,17 @@ keeps this true at fixed ε, δ).  With ``strict=True`` (default) derivatives ar
 NaN where an assumption visibly fails (not converged, or a Cholesky fails).
 ``T`` is data like the rest (through h = T/N and the grid t_k = k T/N).
 The guess carries no derivative: the optimum does not depend on it.
+
+Free parameters θ (``Problem.free``, :mod:`pronto_jax.core.free`) are a mode of the same rules:
+the optimum ``(x*, u*, θ*)`` depends on the rest of the data φ (``x0``, the other ``params``; ``T``
+and the free entries are only initial guesses and carry no derivative).  The KKT system gains the
+θ row: a direction dφ gives ``(z, v, δθ)`` from the augmented LQ
+(:func:`pronto_jax.core.free.augmented_lq`) with the Newton weights at the optimum (the
+regulator's closed-loop costate as the dynamics multiplier), the mixed derivatives
+``∂_φ∇_{(x,u,θ)}ℒ·dφ`` as linear terms, the affine dynamics ``∂_φF·dφ``, ``z_0 = dx0`` and δθ
+free (its Schur complement at k = 0).  Reverse mode solves the same LQ with the output cotangents
+as linear terms and contracts with the x-part of its costate.  The optimal ``theta`` (e.g.
+``dT*/dφ``) is differentiable; ``K`` is not (NaN derivatives where it carries a cotangent).
 """
 from __future__ import annotations
 
@@ -71,12 +82,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax.custom_derivatives import CustomVJPPrimal, SymbolicZero
 
-from pronto_jax.core import derivatives, discretize
+from pronto_jax.core import derivatives, discretize, free
 from pronto_jax.core.descent import LQSolution, lq_solve
 from pronto_jax.core.linalg import sym
 from pronto_jax.core.options import Options
 from pronto_jax.core.problem import Problem, _as_data
-from pronto_jax.core.regulator import regulator
+from pronto_jax.core.regulator import regulator, regulator_and_costate
 from pronto_jax.core.solution import Solution, Status
 from pronto_jax.core.derivatives import discretization
 from pronto_jax.core.solver import solve
@@ -377,8 +388,11 @@ def solution_jvp(problem: Problem, solution: Solution, dproblem: Problem, *, opt
     program); without it the ``K`` entry is NaN.
 
     Returns a dict with ``x (N+1, n)``, ``u (N, m)``, ``cost`` (by the envelope
-    theorem), ``raw_cost``, ``K``, ``t``.
+    theorem), ``raw_cost``, ``K``, ``t``; with free parameters also ``theta`` ``{name: dθ}``
+    (and ``K`` is left out).
     """
+    if problem.free is not None:
+        return _free_solution_jvp(problem, solution, dproblem, options=options, strict=strict)
     st = _static_for(problem, (solution.x, solution.u), options, strict, gains)
     n, m = solution.x.shape[-1], solution.u.shape[-1]
     Qr, Rr, Pr1 = _weights(st.options, n, m)
@@ -482,12 +496,6 @@ def _normalise_guess(guess):
     return jax.tree.map(lambda a: jnp.asarray(a, dtype=jnp.float64) + 0.0, guess)
 
 
-#: The rules for problems with free parameters, ``{"reverse": rule, "forward": rule}``: they
-#: build on this module's pieces, so :mod:`pronto_jax.diff.free_sensitivity` registers them here
-#: when it is imported (``import pronto_jax`` does) instead of this module importing it.
-FREE_RULES = {}
-
-
 def solve_differentiable(problem: Problem, guess=None, *, options: Optional[Options] = None,
                          mode: str = "reverse", strict: bool = True, gains: bool = False) -> Solution:
     """:func:`pronto_jax.solve`, differentiable with respect to the problem's data.
@@ -521,7 +529,7 @@ def solve_differentiable(problem: Problem, guess=None, *, options: Optional[Opti
 
     With free parameters (``Problem.free``) the optimal ``theta`` is differentiable
     too (e.g. ``dT*/d params``); ``T`` and the free entries carry no derivative (they
-    are initial guesses), nor does ``K`` (NaN); see :mod:`pronto_jax.diff.free_sensitivity`.
+    are initial guesses), nor does ``K`` (NaN); see the section on free parameters below.
     """
     guess = _normalise_guess(guess)
     st = _static_for(problem, guess, options, strict, gains)
@@ -530,9 +538,197 @@ def solve_differentiable(problem: Problem, guess=None, *, options: Optional[Opti
     if isinstance(problem, Problem) and problem.free is not None:  # θ among the decision variables
         if mode not in ("reverse", "forward"):
             raise ValueError(f"mode: expected 'reverse' or 'forward', got {mode!r}")
-        return FREE_RULES[mode](st, problem, guess)
+        return (_free_solve_rev if mode == "reverse" else _free_solve_fwd)(st, problem, guess)
     if mode == "reverse":
         return _solve_rev(st, problem, guess)
     if mode == "forward":
         return _solve_fwd(st, problem, guess)
     raise ValueError(f"mode: expected 'reverse' or 'forward', got {mode!r}")
+
+
+# free parameters ------------------------------------------------------------------------------
+# With ``Problem.free`` the parameters θ are unknowns beside (x, u): the same implicit derivatives,
+# through the augmented LQ sweep of :func:`pronto_jax.core.free.augmented_lq` (δθ from the Schur
+# complement at k = 0).  The optimal ``theta`` is differentiable; ``K`` is not (NaN).
+
+def _free_w(st, sol):
+    return _weights(st.options, sol.x.shape[-1], sol.u.shape[-1])
+
+
+def _theta_vec(problem, theta_dict):
+    return jnp.stack([theta_dict[nm] for nm in free.names(problem)])
+
+
+class _FreeModel(NamedTuple):
+    A: jax.Array
+    B: jax.Array
+    W: Optional[jax.Array]  # (N, n+m, n+m) the (x, u) Newton weights with the costate below
+    lam: jax.Array  # (N+1, n) the multipliers: λ_0 and the regulator's closed-loop costates q_1 … q_N
+
+
+def _free_model(problem, x, u, theta, eps, delta, integrator, hockey, weights, hessian=True):
+    """The augmented Newton model at the optimum: ``(_FreeModel, ThetaTerms)``.
+
+    The multipliers are the regulator's closed-loop costates ``q_{k+1}`` (the solver's
+    own), not the open-loop recursion ``λ_k = h∇ₓL_k + A_kᵀλ_{k+1}``: both are the
+    multipliers at an exact optimum, but a minimum-time optimum rides its constraints at
+    a small δ, and there the open-loop recursion amplifies the residual stationarity of
+    a converged iterate (Example 2 at N = 100: λ and q apart by 20 of 21, and the
+    sensitivity sweep indefinite with λ, positive definite with q).
+    """
+    Qr, Rr, Pr1 = weights
+    pt = free.with_theta(problem, theta)
+    d = discretization(pt, integrator, hockey)
+    A, B, stages = derivatives.linearize(d, x, u)
+    hlx, hlu, mx = derivatives.gradients(d, x, u, eps, delta)
+    _, q_next = regulator_and_costate(A, B, hlx, hlu, mx, d.h * Qr, d.h * Rr, Pr1)
+    lam = jnp.concatenate([(hlx[0] + A[0].T @ q_next[0])[None], q_next])
+    W = derivatives.newton_weights(d, x, u, eps, delta, stages, q_next)[0] if hessian else None
+    disc = lambda th: discretization(free.with_theta(problem, th), integrator, hockey)  # noqa: E731
+    terms = free.theta_terms(problem, disc, x, u, theta, q_next, eps, delta, hessian=hessian)
+    return _FreeModel(A, B, W, lam), terms
+
+
+def _free_lq(kd, terms, gx, gu, gN, gt, c=None, z0=None, costate=False):
+    N, p = gu.shape[0], gt.shape[0]
+    return free.augmented_lq(kd.A, kd.B, terms.C, kd.W, terms.Wzt, terms.Wtt, terms.WN, gx, gu,
+                             jnp.zeros((N, p), gx.dtype), gN, gt, z0=z0, c=c, costate=costate)
+
+
+def _free_raw(problem, x, u, theta, integrator, hockey):
+    return discretization(free.with_theta(problem, theta), integrator, hockey).raw_cost(x, u)
+
+
+def _free_L(problem, x, u, theta, lam, eps, delta, integrator, hockey):
+    return _lagrangian(free.with_theta(problem, theta), x, u, lam, eps, delta, integrator, hockey)
+
+
+@functools.partial(jax.jit, static_argnames=("integrator", "hockey", "strict"))
+def _free_jvp_core(problem, x, u, theta, eps, delta, status, dfloats, weights, *, integrator, hockey, strict):
+    floats, rebuild, *_ = _split(problem)
+    kd, terms = _free_model(problem, x, u, theta, eps, delta, integrator, hockey, weights)
+    lam = kd.lam
+
+    def mixed(xx, uu, th):
+        def parts(fl):
+            pr = rebuild(fl)
+            L, F = _free_L(pr, xx, uu, th, lam, eps, delta, integrator, hockey)
+            return L, F, pr.x0
+
+        _, (dL, dF, dx0) = jax.jvp(parts, (floats,), (dfloats,))
+        return dL, (dL, dF, dx0)
+
+    (gx, gu, gt), (dL, dF, dx0) = jax.grad(mixed, argnums=(0, 1, 2), has_aux=True)(x, u, theta)
+    dirn, _ = _free_lq(kd, terms, gx[:-1], gu, gx[-1], gt, c=dF, z0=dx0)
+    good = _valid_factor(status, dirn.ok, strict)
+    dx, du, dth = dirn.z * good, dirn.v * good, dirn.dtheta * good
+    _, draw = jax.jvp(lambda fl, xx, uu, th: _free_raw(rebuild(fl), xx, uu, th, integrator, hockey),
+                      (floats, x, u, theta), (dfloats, dx, du, dth))
+    tau = jnp.linspace(0.0, 1.0, x.shape[0])
+    names = free.names(problem)
+    dT = dth[names.index("T")] if "T" in names else jnp.zeros((), x.dtype)
+    return dx, du, dth, dL * good, draw, tau * dT
+
+
+@functools.partial(jax.jit, static_argnames=("integrator", "hockey", "strict", "Kbar_given"))
+def _free_vjp_core(problem, x, u, theta, eps, delta, status, xbar, ubar, thbar, cbar, rawbar, tbar, Kbar_given,
+              weights, *, integrator, hockey, strict):
+    floats, rebuild, *_ = _split(problem)
+    through = any(a is not None for a in (xbar, ubar, thbar, rawbar, tbar))
+    kd, terms = _free_model(problem, x, u, theta, eps, delta, integrator, hockey, weights, hessian=through)
+    lam = kd.lam
+    grads = [jnp.zeros_like(a) for a in floats]
+    add = lambda gs: [a + b for a, b in zip(grads, gs)]  # noqa: E731
+    wx = jnp.zeros_like(x) if xbar is None else xbar
+    wu = jnp.zeros_like(u) if ubar is None else ubar
+    wt = jnp.zeros_like(theta) if thbar is None else thbar
+    names = free.names(problem)
+    if tbar is not None and "T" in names:
+        wt = wt.at[names.index("T")].add(jnp.sum(jnp.linspace(0.0, 1.0, x.shape[0]) * tbar))
+    if rawbar is not None:
+        _, pull = jax.vjp(lambda fl, xx, uu, th: _free_raw(rebuild(fl), xx, uu, th, integrator, hockey),
+                          floats, x, u, theta)
+        gf, gx_, gu_, gt_ = pull(rawbar)
+        grads, wx, wu, wt = add(gf), wx + gx_, wu + gu_, wt + gt_
+    ok = jnp.array(True)
+    c = jnp.zeros((), x.dtype) if cbar is None else cbar
+    if through:
+        dirn, _, p = _free_lq(kd, terms, -wx[:-1], -wu, -wx[-1], -wt, costate=True)
+        zeta, nu, dth, ok = dirn.z, dirn.v, dirn.dtheta, dirn.ok
+    if through or cbar is not None:
+        def phi(fl):
+            pr = rebuild(fl)
+            if not through:
+                return c * _free_L(pr, x, u, theta, lam, eps, delta, integrator, hockey)[0]
+            f = lambda xx, uu, th: _free_L(pr, xx, uu, th, lam, eps, delta, integrator, hockey)  # noqa: E731
+            (L, F), (dL, _) = jax.jvp(f, (x, u, theta), (zeta, nu, dth))
+            return c * L - dL - pr.x0 @ p[0] - jnp.sum(F * p[1:])
+
+        grads = add(jax.grad(phi)(floats))
+    good = _valid_factor(status, ok, strict)
+    if Kbar_given:  # the gains of a free problem are not differentiated: say so loudly
+        good = good * jnp.nan
+    return [g * good for g in grads]
+
+
+def _free_solution_jvp(problem, solution, dproblem, *, options=None, strict=True):
+    """Directional derivatives of a free problem's optimum along the data tangent ``dproblem``.
+
+    Returns a dict with ``theta`` ``{name: dθ}``, ``x``, ``u``, ``cost``, ``raw_cost``, ``t``.
+    """
+    st = _static_for(problem, (solution.x, solution.u), options, strict, False)
+    dfl = _tangent_floats(problem, dproblem)
+    th = _theta_vec(problem, solution.theta)
+    dx, du, dth, dc, draw, dt = _free_jvp_core(problem, solution.x, solution.u, th, solution.eps, solution.delta,
+                                          solution.status, dfl, _free_w(st, solution), integrator=st.integrator,
+                                          hockey=st.hockey, strict=st.strict)
+    return dict(theta=free.as_dict(problem, dth), x=dx, u=du, cost=dc, raw_cost=draw, t=dt)
+
+
+# -- the custom rules -------------------------------------------------------------------------
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _free_solve_rev(st, problem, guess):
+    return solve(problem, guess, options=st.options)
+
+
+def _free_rev_fwd(st, problem, guess):
+    problem, guess = _unwrap((problem, guess))
+    sol = solve(problem, guess, options=st.options)
+    return sol, (problem, sol.x, sol.u, _theta_vec(problem, sol.theta), sol.eps, sol.delta, sol.status)
+
+
+def _free_rev_bwd(st, res, sbar):
+    problem, x, u, theta, eps, delta, status = res
+    thbar = None
+    if sbar.theta is not None:
+        cts = [_cot(sbar.theta[nm]) for nm in free.names(problem)]
+        if any(c is not None for c in cts):
+            thbar = jnp.stack([jnp.zeros((), x.dtype) if c is None else c for c in cts])
+    g = _free_vjp_core(problem, x, u, theta, eps, delta, status, _cot(sbar.x), _cot(sbar.u), thbar, _cot(sbar.cost),
+                  _cot(sbar.raw_cost), _cot(sbar.t), _cot(sbar.K) is not None,
+                  _weights(st.options, x.shape[-1], u.shape[-1]), integrator=st.integrator, hockey=st.hockey, strict=st.strict)
+    return _problem_cotangent(problem, g), None
+
+
+_free_solve_rev.defvjp(_free_rev_fwd, _free_rev_bwd, symbolic_zeros=True)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _free_solve_fwd(st, problem, guess):
+    return solve(problem, guess, options=st.options)
+
+
+@_free_solve_fwd.defjvp
+def _free_fwd_jvp(st, primals, tangents):
+    problem, guess = primals
+    dproblem, _ = tangents
+    sol = solve(problem, guess, options=st.options)
+    dfl = _tangent_floats(problem, dproblem)
+    th = _theta_vec(problem, sol.theta)
+    dx, du, dth, dc, draw, dt = _free_jvp_core(problem, sol.x, sol.u, th, sol.eps, sol.delta, sol.status, dfl,
+                                          _free_w(st, sol), integrator=st.integrator, hockey=st.hockey, strict=st.strict)
+    tan = jax.tree.map(_zero_cotangent, sol)
+    nanK = jnp.full(sol.K.shape, jnp.nan)
+    tan = _replace_solution(tan, x=dx, u=du, cost=dc, raw_cost=draw, t=dt, K=nanK,
+                            theta=free.as_dict(problem, dth))
+    return sol, tan

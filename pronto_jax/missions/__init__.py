@@ -8,8 +8,8 @@ one reference for every member of a forecast ensemble.
 """
 from pronto_jax.missions.build import build_problem, guess
 from pronto_jax.missions.dispatch import solve_mission
-from pronto_jax.missions import mintime  # noqa: F401  (registers the one-solve minimum time with plan)
-from pronto_jax.missions.plan import MissionResult, search_T, solve_energy, solve_time, tradeoff
+from pronto_jax.missions.plan import MissionResult, search_T, solve_energy, tradeoff
+from pronto_jax.missions.mintime import solve_time
 from pronto_jax.missions.route import solve_route
 from pronto_jax.missions.robust import RobustResult, solve_robust
 from pronto_jax.missions.spec import Formation, Mission, Obstacle, Tuning, Vehicle, Waypoint, formation_places

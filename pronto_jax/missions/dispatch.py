@@ -13,7 +13,7 @@ from __future__ import annotations
 import functools
 from typing import Callable, Optional
 
-from pronto_jax.missions import build, fleet, multistart, plan, route, waypoints
+from pronto_jax.missions import build, fleet, mintime, multistart, plan, route, waypoints
 from pronto_jax.missions.spec import Mission
 
 
@@ -21,7 +21,7 @@ def solve_mission(mission: Mission, *, strategy: str = "free", batch: int = plan
                   progress: Optional[Callable] = None, starts: Optional[int] = None) -> plan.MissionResult:
     """Solve ``mission`` as its way-points and objective say, verified (a :class:`MissionResult`).
 
-    ``strategy`` and ``batch`` are those of :func:`plan.solve_time` (minimum-time
+    ``strategy`` and ``batch`` are those of :func:`mintime.solve_time` (minimum-time
     missions, routes and legs; the default ``"free"``: one solve with T free); ``progress(k, n, leg)`` is called after each way-point leg
     (legs only).  ``starts`` (default ``mission.tuning.starts``): the multi-start's number of
     guesses (:mod:`.multistart`: the ways around the obstacles near the route and of giving
@@ -50,7 +50,7 @@ def solve_mission(mission: Mission, *, strategy: str = "free", batch: int = plan
         else:
             res = multistart.solve_energy(mission, starts=starts)
     elif mission.objective == "time":
-        res = plan.solve_time(mission, strategy=how, batch=batch)
+        res = mintime.solve_time(mission, strategy=how, batch=batch)
     else:
         res = plan.solve_energy(mission)
     # a fleet's culled pairs checked on the plan, a connected fleet's tree chosen again (fleet.py)

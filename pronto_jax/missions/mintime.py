@@ -203,4 +203,29 @@ def weighted_tradeoff(mission: Mission, weights, *, x0=None, goals=None) -> dict
                 solutions=sols)
 
 
-plan.FREE_TIME["solve"] = solve_free_time
+def solve_time(mission: Mission, *, T_bounds=None, batch: int = plan.DEFAULT_BATCH, strategy: str = "free", x0=None,
+               goals=None) -> plan.MissionResult:
+    """Minimum time in ``T_bounds`` (default ``mission.T_bounds``).
+
+    ``strategy="free"`` (default): one PRONTO solve with T among the decision variables
+    (:func:`solve_free_time`: running cost 1, the terminal pose within tolerances as barrier
+    constraints); if its plan is not valid, the bisection search of
+    :func:`pronto_jax.missions.plan.search_time` runs and its plan is reported (``solves``
+    counts both, and the message says why).  ``"bisect"``, ``"batch"`` and ``"auto"`` are that
+    search alone (``batch``: its resolution, ``(hi − lo) / ((batch − 1) batch)``).
+    """
+    if strategy != "free":
+        return plan.search_time(mission, T_bounds=T_bounds, batch=batch, strategy=strategy, x0=x0, goals=goals)
+    if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 2:
+        raise ValueError(f"batch: expected an integer >= 2, got {batch!r}")
+    lo, hi = mission.T_bounds if T_bounds is None else T_bounds
+    res = solve_free_time(mission, x0=x0, goals=goals, T_bounds=(lo, hi))
+    if res.valid:
+        return res
+    searched = plan.search_time(mission, T_bounds=(float(lo), float(hi)), batch=batch, strategy="bisect",
+                                x0=x0, goals=goals)
+    searched.solves += 1
+    searched.compile_seconds += res.compile_seconds
+    searched.solve_seconds += res.solve_seconds
+    searched.message += f" (the free-time solve gave T = {res.T:.4g} s, {res.message}; bisection search used)"
+    return searched

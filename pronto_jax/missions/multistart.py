@@ -892,12 +892,12 @@ def solve_time(mission: Mission, *, starts=None, T_bounds=None, batch: int = 12,
     PRONTO calls in all (``solves``; the sweep over the starts counts one).  Only when no start
     gives a valid plan does the search of :func:`search_time` run (a multi-start at every T of a
     bisection; the message says so).  ``batch``, ``polish``: that search's.  With one start, or
-    nothing to choose, this is :func:`plan.solve_time` (one free-time solve).
+    nothing to choose, this is :func:`mintime.solve_time` (one free-time solve).
     """
     if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 2:
         raise ValueError(f"batch: expected an integer >= 2, got {batch!r}")
     if not applies(mission, starts, x0=x0, goals=goals):
-        return plan.solve_time(mission, T_bounds=T_bounds, batch=batch, x0=x0, goals=goals)
+        return mintime.solve_time(mission, T_bounds=T_bounds, batch=batch, x0=x0, goals=goals)
     sweep = functools.partial(_sweep_plan, mission, resolve_starts(mission, starts), x0=x0, goals=goals,
                               objective="time", T_bounds=T_bounds, coarse=_sweep_coarse(coarse))
     res, invalid, notes = sweep()
@@ -963,16 +963,16 @@ def search_time(mission: Mission, *, starts=None, T_bounds=None, batch: int = 12
     """Minimum time with a multi-start at every T: the smallest T in ``T_bounds`` at which any
     start gives a valid plan (the best of those plans is the result).
 
-    The search is :func:`plan.solve_time`'s bisection (its coarse grid of ``batch`` values
+    The search is :func:`plan.search_time`'s bisection (its coarse grid of ``batch`` values
     from the bottom up, to the first valid T, then bisection of the bracket to the
     resolution ``(hi − lo) / ((batch − 1) batch)``), each T one compiled multi-start
     call; the minimum time is that of the fastest class found.  With one start, or
-    nothing to choose, this is :func:`plan.solve_time`.
+    nothing to choose, this is :func:`mintime.solve_time`.
     """
     if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 2:
         raise ValueError(f"batch: expected an integer >= 2, got {batch!r}")
     if not applies(mission, starts, x0=x0, goals=goals):
-        return plan.solve_time(mission, T_bounds=T_bounds, batch=batch, x0=x0, goals=goals)
+        return mintime.solve_time(mission, T_bounds=T_bounds, batch=batch, x0=x0, goals=goals)
     lo, hi = (float(v) for v in (mission.T_bounds if T_bounds is None else T_bounds))
     setup = _Setup(mission, resolve_starts(mission, starts), x0, goals, "time", True, coarse, polish,
                    T_longest=hi)

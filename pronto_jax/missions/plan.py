@@ -152,11 +152,6 @@ def _solve_and_check(structure, problem, guess, options):
     return (sol, *_check(structure, problem, sol))
 
 
-#: The one-solve minimum time (``strategy="free"``): :mod:`.mintime` builds on this module
-#: and registers its solver here when it is imported (``pronto_jax.missions`` imports it).
-FREE_TIME = {}
-
-
 # -- results -------------------------------------------------------------------------------
 @dataclasses.dataclass
 class MissionResult:
@@ -643,16 +638,14 @@ def search_strategy(strategy: str = "auto") -> str:
     return strategy
 
 
-def solve_time(mission: Mission, *, T_bounds=None, batch: int = DEFAULT_BATCH, strategy: str = "free", x0=None,
-               goals=None) -> MissionResult:
-    """Minimum time in ``T_bounds`` (default ``mission.T_bounds``).
+def search_time(mission: Mission, *, T_bounds=None, batch: int = DEFAULT_BATCH, strategy: str = "auto", x0=None,
+                goals=None) -> MissionResult:
+    """Minimum time in ``T_bounds`` (default ``mission.T_bounds``) by a search over fixed T.
 
-    ``strategy="free"`` (default): one PRONTO solve with T among the decision
-    variables (:func:`.mintime.solve_free_time`: running cost 1, the terminal pose
-    within tolerances as barrier constraints); if its plan is not valid, the
-    bisection search below runs and its plan is reported (``solves`` counts both).
+    :func:`pronto_jax.missions.mintime.solve_time` (``missions.solve_time``) is the public
+    minimum time: one solve with T free, and this search only where that plan is not valid.
 
-    The search strategies find the smallest T whose fixed-T plan is valid.  Validity is that of the verified plan at a fixed T (:class:`MissionResult`);
+    The search finds the smallest T whose fixed-T plan is valid.  Validity is that of the verified plan at a fixed T (:class:`MissionResult`);
     every T is solved from the mission's own guess, so a T gets the same verdict
     whichever strategy visits it.  The search resolution is
     ``(hi − lo) / ((batch − 1) batch)`` either way:
@@ -667,23 +660,15 @@ def solve_time(mission: Mission, *, T_bounds=None, batch: int = DEFAULT_BATCH, s
       the batch refinement it takes validity as monotone inside that bracket.
     * ``"auto"``: :func:`search_strategy` picks ``"bisect"`` or ``"batch"`` by the JAX backend.
 
-    A search reports the plan at the smallest valid T found, with every T searched
-    (``searched_T``, ``searched_valid``); the free-time solve leaves those two ``None``.
+    The plan at the smallest valid T found is reported, with every T searched
+    (``searched_T``, ``searched_valid``).
     """
     if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 2:
         raise ValueError(f"batch: expected an integer >= 2, got {batch!r}")
     how = search_strategy(strategy)
-    lo, hi = mission.T_bounds if T_bounds is None else T_bounds
     if how == "free":
-        res = FREE_TIME["solve"](mission, x0=x0, goals=goals, T_bounds=(lo, hi))
-        if res.valid:
-            return res
-        searched = _bisect_time(mission, float(lo), float(hi), batch, x0, goals)
-        searched.solves += 1
-        searched.compile_seconds += res.compile_seconds
-        searched.solve_seconds += res.solve_seconds
-        searched.message += f" (the free-time solve gave T = {res.T:.4g} s, {res.message}; bisection search used)"
-        return searched
+        raise ValueError("strategy: a search is 'bisect', 'batch' or 'auto'; 'free' is mintime.solve_time's")
+    lo, hi = mission.T_bounds if T_bounds is None else T_bounds
     if how == "bisect":
         return _bisect_time(mission, float(lo), float(hi), batch, x0, goals)
     clock = {}
@@ -722,7 +707,7 @@ def solve_time(mission: Mission, *, T_bounds=None, batch: int = DEFAULT_BATCH, s
 
 
 def _bisect_time(mission: Mission, lo: float, hi: float, batch: int, x0, goals) -> MissionResult:
-    """The ``strategy="bisect"`` search of :func:`solve_time` (:func:`bisect_search`)."""
+    """The ``strategy="bisect"`` search of :func:`search_time` (:func:`bisect_search`)."""
     clock = {"compile": 0.0, "solve": 0.0}
     searched_T, searched_valid = [], []
 

@@ -833,7 +833,7 @@ def solve_route_time(mission: Mission, *, T_bounds=None, batch: int = plan.DEFAU
     ``strategy="free"`` (the default): one solve with the route's time scale free
     (:func:`solve_route_free_time`); if its plan is not valid, the bisection search below runs
     and its plan is reported (``solves`` counts both, the message says so).  ``"bisect"``,
-    ``"batch"``, ``"auto"``: the smallest valid T by a search.  The search of :func:`plan.solve_time` (the same coarse grid of ``batch`` values and
+    ``"batch"``, ``"auto"``: the smallest valid T by a search.  The search of :func:`plan.search_time` (the same coarse grid of ``batch`` values and
     resolution ``(hi − lo) / ((batch − 1) batch)``), each T solved from the route's own
     guess: ``"bisect"`` one solve at a time, ``"batch"`` ``vmap``-ed batches of problems
     (the passage times are data of each T's problem).  The search's running cost is

@@ -13,7 +13,7 @@ import dataclasses
 
 import numpy as np
 
-from pronto_jax.missions import build, plan
+from pronto_jax.missions import build, mintime, plan
 from pronto_jax.missions.spec import Mission, formation_places
 
 
@@ -54,7 +54,7 @@ def solve_waypoints(mission: Mission, progress=None, *, strategy: str = "free",
     """Fly the way-points leg by leg; returns the whole mission with ``legs`` filled in.
 
     ``progress(k, n, leg)`` is called after leg ``k`` of ``n``; ``strategy`` and ``batch``
-    are those of :func:`plan.solve_time` (minimum-time legs).
+    are those of :func:`mintime.solve_time` (minimum-time legs).
     """
     if not mission.waypoints:
         raise ValueError("waypoints: the mission has none")
@@ -63,7 +63,7 @@ def solve_waypoints(mission: Mission, progress=None, *, strategy: str = "free",
     for k, wp in enumerate(mission.waypoints):
         goals = leg_goals(mission, wp)
         if mission.objective == "time":
-            res = plan.solve_time(mission, x0=x0, goals=goals, strategy=strategy, batch=batch)
+            res = mintime.solve_time(mission, x0=x0, goals=goals, strategy=strategy, batch=batch)
         else:
             res = plan.solve_energy(mission, x0=x0, goals=goals)
         legs.append(res)

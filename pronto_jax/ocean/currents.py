@@ -123,18 +123,14 @@ def _as_floats(tree):
     return jax.tree.map(lambda a: jnp.asarray(a).tolist(), tree)
 
 
-#: CasADi evaluators of gridded currents, registered by :mod:`pronto_jax.ocean.fields` on import.
-GRID_CASADI = {}
-
-
 def current_casadi(kind: str, x, y, t, cparams):
     """Evaluate a built-in field on CasADi symbols (or numbers): returns (vx, vy).
 
     kind: "none", "uniform" or "shear_tanh"; cparams as for the jax version.  Kind "grid"
     (a gridded current, :mod:`pronto_jax.ocean.fields`) is evaluated by CasADi B-spline interpolants.
     """
-    if kind == "grid":  # pronto_jax.ocean.fields builds on this module and registers its evaluator here
-        return GRID_CASADI["grid"](x, y, t, cparams)
+    if kind == "grid":  # the field's parameters (pronto_jax.ocean.fields.GridParams) evaluate themselves
+        return cparams.casadi(x, y, t)
     if kind not in BUILTIN_KINDS:
         raise ValueError(
             f"current kind {kind!r} has no CasADi form; built-in kinds: {sorted(BUILTIN_KINDS)}"

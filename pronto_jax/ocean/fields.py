@@ -45,6 +45,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pronto_jax.ocean import currents as _currents
+
 __all__ = ["FieldFileError", "OceanField", "GridParams", "from_arrays", "load_field", "grid_current",
            "land_distance", "grid_current_casadi", "U_NAMES", "V_NAMES"]
 
@@ -92,6 +94,11 @@ class GridParams:
     def __repr__(self):
         shape = tuple(int(n) for n in np.shape(self.uv.f)[:3])
         return f"GridParams(grid {shape}, land={'yes' if self.sdf is not None else 'no'})"
+
+    def casadi(self, x, y, t):
+        """V_c = (vx, vy) on CasADi symbols (:func:`grid_current_casadi`): what
+        :func:`pronto_jax.ocean.currents.current_casadi` calls for kind "grid"."""
+        return grid_current_casadi(x, y, t, self)
 
 
 # --------------------------------------------------------------------------- JAX evaluation
@@ -464,6 +471,3 @@ def _read_dataset(ds, path, u, v, depth, time_origin, geo):
         raise FieldFileError(path, str(err)) from None
 
 
-from pronto_jax.ocean import currents as _currents  # noqa: E402  (ocean builds on currents, never the reverse)
-
-_currents.GRID_CASADI["grid"] = grid_current_casadi

@@ -95,7 +95,15 @@ def _hits() -> int:
     return getattr(_HITS, "count", 0)
 
 
-jax.monitoring.register_event_listener(_listener)
+_LISTENING = []
+
+
+def listen() -> None:
+    """Count JAX's persistent-cache hits (once a process; :func:`pronto_jax.runtime.setup.configure`)."""
+    with _LOCK:
+        if not _LISTENING:
+            jax.monitoring.register_event_listener(_listener)
+            _LISTENING.append(True)
 
 
 def cache_dir():
@@ -346,6 +354,10 @@ def start(fn, args, static, *, background: bool = True, before_trace=None, optio
     caller traces the next program meanwhile).  ``before_trace``: called first when the
     program has to be traced (found neither in this process nor on disk).  ``options``: XLA
     compiler options of this program (part of its key).  See :func:`compiled`."""
+    from pronto_jax.runtime import setup
+
+    setup.configure()  # the applications' set-up, if no application did it: the cache folder first
+    listen()
     t0 = time.perf_counter()
     options = dict(options or {})
     key, mem_key = _keys(fn, args, static, options)
