@@ -240,3 +240,34 @@ def test_the_smooth_worst_is_a_log_sum_exp_of_the_member_costs(small_robust):
     want = 0.3 * np.log(np.mean(np.exp(J / 0.3))) + m(xs[0])
     np.testing.assert_allclose(float(prob.terminal_cost(Z, p)), want, rtol=1e-12)
     assert J.max() + m(xs[0]) >= want >= J.mean() + m(xs[0])
+
+
+# -- the demonstration: the double-gyre ensemble with an island and a crossing vessel ---------------
+MISSION_FILE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "missions",
+                            "gyre_ensemble.toml")
+
+
+@pytest.mark.slow  # the 8-member robust solve: a 54-state problem, minutes of CPU on 2 cores
+def test_the_mean_field_plan_fails_in_a_member_and_the_robust_plan_holds_in_all(tmp_path):
+    mission = load_mission(MISSION_FILE)
+    assert len(mission.ensemble) >= 8 and mission.obstacles and mission.obstacles[0].moving
+    assert mission.current.field.has_land  # the island
+    out = tmp_path / "gyre_ensemble"
+    rc = cli.main(["solve", MISSION_FILE, "--robust", "mean", "--out", str(out), "--quiet"])
+    s = json.loads((out / "summary.json").read_text())
+    assert rc == 0 and s["valid"] and s["robust"] == "mean"
+    M = s["n_members"]
+    assert len(s["members"]) == M >= 8
+    # the plan made on the mean, flown in each member under its own law, fails somewhere ...
+    mf = s["mean_field"]
+    assert mf["members_valid"] < M
+    # ... and the robust plan holds every constraint and the tolerance in every member
+    assert all(o["valid"] for o in s["members"])
+    assert s["worst_terminal_position_error_m"] <= plan.POSITION_TOL_M
+    assert s["worst_min_obstacle_clearance_m"] >= 0 and s["worst_min_land_clearance_m"] >= 0
+    assert all(o["propeller_limits_held"] for o in s["members"])
+    # the price, in mean energy over the members
+    assert math.isfinite(s["price_mean_energy_wh"])
+    assert s["mean_energy_wh"] == pytest.approx(np.mean([o["energy_wh"] for o in s["members"]]))
+    for name in ("fan.png", "members.png", "members.csv", "map.png", "trajectory.csv"):
+        assert (out / name).exists()

@@ -57,8 +57,9 @@ def _axes_scene(ax, result, title):
     ax.set_title(title, fontsize=9)
 
 
-def fan(result, *, zoom: bool = False):
-    """The fan of member flights behind each plan (a matplotlib Figure)."""
+def fan(result, *, pad: float = 15.0):
+    """The fan of member flights behind each plan (a matplotlib Figure), framed on the flights,
+    the start and the goal with ``pad`` m around them."""
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 5.2), sharex=True, sharey=True, layout="constrained")
@@ -79,6 +80,13 @@ def fan(result, *, zoom: bool = False):
                         alpha=0.55 if ok else 0.9, ls="-" if ok else "--", zorder=5)
         for j in range(V):
             ax.plot(plan.x[j, :, 1], plan.x[j, :, 0], color=color, lw=2.2, zorder=5.5)
+    pts = [result.flights[k]["x"][..., :2].reshape(-1, 2) for k in ("mean_field", "robust")]
+    pts = np.concatenate(pts + [np.array([v.start[:2] for v in result.mission.vehicles]),
+                                np.array([v.goal[:2] for v in result.mission.vehicles])])
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    lo, hi = np.percentile(pts, 0.5, axis=0) - pad, np.percentile(pts, 99.5, axis=0) + pad  # a diverged flight aside
+    axes[0].set_xlim(lo[1], hi[1])
+    axes[0].set_ylim(lo[0], hi[0])
     axes[0].plot([], [], color="k", ls="--", label="member flight that fails")
     axes[0].plot([], [], color="tab:red", lw=0.7, label="member flight that holds")
     axes[0].plot([], [], color="tab:red", lw=2.2, label="reference")

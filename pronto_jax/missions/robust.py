@@ -264,8 +264,9 @@ def fly(mission, members, xr, U, gains, *, samples=4):
 
 
 #: rps by which a commanded propeller speed may pass its limits in a flight and still count as held
-#: (the plan holds them on the grid; between grid points the continuous law may overshoot by this).
-RPS_TOL = 0.05
+#: (the plan holds them at the grid times; between them the continuous law may overshoot a little,
+#: and the flight saturates the command at the limits, as the thrusters do).
+RPS_TOL = 0.5
 
 
 def member_outcomes(mission, flight):

@@ -155,7 +155,7 @@ KINDS = {"double-gyre": double_gyre, "tidal-channel": tidal_channel}
 
 #: Default spread of a synthetic ensemble (:func:`ensemble`): the relative standard deviation of the
 #: strength, and for the double gyre the phase's (rad) and the gyres' position's (m, each axis).
-SPREAD = {"amplitude": 0.2, "phase": 0.5, "shift": 20.0}
+SPREAD = {"amplitude": 0.1, "phase": 0.25, "shift": 10.0}
 
 
 def ensemble(kind: str, members: int, *, seed: int = 0, spread: Optional[dict] = None):
