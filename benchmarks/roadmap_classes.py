@@ -116,16 +116,23 @@ def summary(rows) -> dict:
                 two_vehicles=sum(r["vehicles"] == 2 for r in rows))
 
 
+def best_rank(row, tol: float = 1e-3):
+    """The roadmap rank of the first listed class whose IPOPT energy is within ``tol`` of the best
+    (None where IPOPT converged in none)."""
+    ok = [r for r, e in row["ipopt"] if math.isfinite(e) and e <= (1 + tol) * row["ipopt_wh"]]
+    return min(ok) if ok else None
+
+
 def markdown(rows) -> str:
     s = summary(rows)
     lines = ["| seed | vehicles | obstacles | decisions | classes listed | roadmap (ms) | plan (Wh) | IPOPT best (Wh) "
-             "| its rank | plan / IPOPT | chosen rank | plan time (s) |",
+             "| best class's rank | plan / IPOPT | chosen rank | plan time (s) |",
              "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         f = (lambda v, d: "–" if v is None or not math.isfinite(v) else f"{v:.{d}f}")
         lines.append(f"| {r['seed']} | {r['vehicles']} | {r['obstacles']} | {r['decisions']} | {r['classes']} | "
                      f"{r['roadmap_ms']:.0f} | {f(r['energy_wh'], 4)} | {f(r['ipopt_wh'], 4)} | "
-                     f"{r['ipopt_rank'] or '–'} | {f(r['ratio'], 4)} | {r['chosen_rank'] or '–'} | {r['plan_s']:.1f} |")
+                     f"{best_rank(r) or '–'} | {f(r['ratio'], 5)} | {r['chosen_rank'] or '–'} | {r['plan_s']:.1f} |")
     lines.append("")
     lines.append(f"{s['feasible']} of {s['missions']} missions feasible ({s['two_vehicles']} with two vehicles); "
                  f"within 1 % of IPOPT's best class: {s['within_1pct']} of {s['feasible']}; "
@@ -138,7 +145,12 @@ def main(argv=None) -> int:
     ap.add_argument("--missions", type=int, default=32)
     ap.add_argument("--seed", type=int, default=33, help="the first seed (then seed+1, ...)")
     ap.add_argument("--out", default=None, help="a JSON file for the rows")
+    ap.add_argument("--table", default=None, help="print the table of the rows in this JSON file, solve nothing")
     a = ap.parse_args(argv)
+    if a.table:
+        with open(a.table) as fh:
+            print(markdown(json.load(fh)))
+        return 0
     rows = []
     for sd in range(a.seed, a.seed + a.missions):
         rows.append(evaluate(sd))

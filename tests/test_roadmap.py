@@ -270,3 +270,18 @@ def test_four_small_obstacles_against_ipopt_in_all_sixteen_classes(four_small_pl
     best = min(e for _, e in ip)
     assert math.isfinite(best)
     assert four_small_plan.total_energy_wh <= 1.01 * best, ip
+
+
+def test_minimum_time_ranks_by_time():
+    """For minimum time the quick cost is the time of each path at TIME_SURGE of the top surge:
+    no current, so the ranking is by length, and the cheapest class's time is its length / speed."""
+    m = line_mission([Obstacle((10.0, 0.4), 1.0, 0.5), Obstacle((20.0, -0.4), 1.0, 0.5)]).replace(
+        objective="time", T=None, T_bounds=(15.0, 60.0))
+    decs = ms.decisions(m)
+    cls = roadmap.classes(m, decs)
+    u = roadmap.TIME_SURGE * roadmap.top_surge(m.vehicles[0].params)
+    lengths = [float(np.sum(np.linalg.norm(np.diff(c.paths[0], axis=0), axis=1))) for c in cls]
+    assert [c.cost for c in cls] == pytest.approx([s / u for s in lengths], rel=1e-9)
+    assert lengths == sorted(lengths) and len(cls) == 4
+    _, starts = ms.starts_of(m, 3)
+    assert [s.rank for s in starts] == [1, 2, 3] and starts[0].sides == cls[0].sides

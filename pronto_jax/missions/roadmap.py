@@ -67,6 +67,10 @@ MAX_CLASSES = 64
 #: visit every (node, class) pair: seconds where six obstacles make 64 classes so far).
 COST_RATIO = 5.0
 MAX_POPS = 20000
+#: The paces tried for the vehicles that meet (:func:`positions`' warp), and how many combinations
+#: of them at most (more vehicles that meet: the bumps alone).
+WARPS = (0.0, 0.12, -0.12, 0.24, -0.24)
+MAX_WARP_SETS = 125
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,7 +81,9 @@ class RoadClass:
     the path), ``cost`` (quick cost: Wh for energy, s for time, all vehicles) and ``rank``
     (1: the cheapest); ``clear``: False where the pair decisions' bumps carry a path into a
     safety circle (such classes are ranked after every clear one); ``across``: per vehicle, the direction the
-    bumps move its path in (its straight route's starboard)."""
+    bumps move its path in (its straight route's starboard); ``warps``: per vehicle, the pace
+    along its path (:func:`positions`; a pair's way of giving way is made by who passes the
+    meeting first where that keeps them apart, by bumps only where it does not)."""
 
     sides: tuple
     paths: tuple
@@ -86,6 +92,7 @@ class RoadClass:
     rank: int
     clear: bool = True
     across: tuple = ()
+    warps: tuple = ()
 
 
 # -- geometry ---------------------------------------------------------------------------------
@@ -102,6 +109,17 @@ def _seg_dist(P, Q, c):
     t = np.clip(np.einsum("eoi,ei->eo", c[None, :, :] - P[:, None, :], d) / dd[:, None], 0.0, 1.0)
     foot = P[:, None, :] + t[..., None] * d[:, None, :]
     return np.linalg.norm(foot - c[None, :, :], axis=-1)
+
+
+#: The rays leave the centres this far (rad) off the route's starboard, so that no node of the
+#: graph (the lattice is aligned with the route) lies on one.
+RAY_TILT = 0.0123
+
+
+def _ray(stbd):
+    a = RAY_TILT
+    x, y = float(stbd[0]), float(stbd[1])
+    return np.array([math.cos(a) * x - math.sin(a) * y, math.sin(a) * x + math.cos(a) * y])
 
 
 def _crossings(P, Q, c, ray):
@@ -201,6 +219,17 @@ class _Cost:
         u = np.linalg.norm(w, axis=-1)
         return (L / v) * np.mean(self.power(u.reshape(-1)).reshape(u.shape), axis=1) / 3600.0
 
+    def timed(self, pos, T):
+        """The energy (Wh) of flying through the positions ``pos (n + 1, 2)`` at the times
+        ``k T / n`` (each step at the surge that holds its ground velocity against the current)."""
+        n = pos.shape[0] - 1
+        dt = T / n
+        mid = 0.5 * (pos[1:] + pos[:-1])
+        t = (np.arange(n) + 0.5) * dt
+        vc = current_at(self.current, mid[:, 0], mid[:, 1], t, np)
+        u = np.linalg.norm((pos[1:] - pos[:-1]) / dt - vc, axis=1)
+        return float(np.sum(self.power(u)) * dt / 3600.0)
+
     def path(self, pts):
         """The quick cost of a polyline: energy at the constant ground speed that flies it in T."""
         P, Q = pts[:-1], pts[1:]
@@ -246,7 +275,7 @@ def _search(nodes, I, J, w, P, Q, c, slots, stbd, cost, k):
     n = nodes.shape[0]
     m = len(slots)
     if m:
-        cross = _crossings(P, Q, c[list(slots)], np.asarray(stbd, float)).astype(np.int64)
+        cross = _crossings(P, Q, c[list(slots)], _ray(stbd)).astype(np.int64)
         weights = (1 << np.arange(m, dtype=np.int64))[None, :]
         plus = np.sum(np.where(cross > 0, weights, 0), axis=1)
         minus = np.sum(np.where(cross < 0, weights, 0), axis=1)
@@ -339,11 +368,19 @@ def _smooth(pos, passes: int):
     return pos
 
 
-def positions(path, N: int, bumps=(), across=None):
-    """The guess's ``N + 1`` positions along a polyline: even in arc length, moved by ``bumps``,
-    the corners rounded (:func:`resample` on a grid four times finer, smoothed)."""
-    pos, _ = resample(path, 4 * N + 1, bumps, across)
-    return _smooth(pos, 12)[::4]
+def positions(path, N: int, bumps=(), across=None, warp: float = 0.0):
+    """The guess's ``N + 1`` positions along a polyline at the times ``k T / N``: moved by
+    ``bumps``, the corners rounded (:func:`resample` on a grid four times finer, smoothed), even
+    in arc length, or with ``warp`` (``|warp| < 1/π``) at the fraction ``τ + warp sin(πτ)`` of
+    the way at the time fraction τ (ahead of the even pace for warp > 0, behind it for warp < 0:
+    the same path, another time to reach each point of it)."""
+    pos = _smooth(resample(path, 4 * N + 1, bumps, across)[0], 12)
+    if warp == 0.0:
+        return pos[::4]
+    tau = np.linspace(0.0, 1.0, N + 1)
+    frac = tau + warp * np.sin(np.pi * tau)
+    grid = np.linspace(0.0, 1.0, pos.shape[0])
+    return np.stack([np.interp(frac, grid, pos[:, 0]), np.interp(frac, grid, pos[:, 1])], axis=1)
 
 
 def guess(mission, T, rc: RoadClass, *, x0=None, goals=None):
@@ -357,7 +394,7 @@ def guess(mission, T, rc: RoadClass, *, x0=None, goals=None):
     t = np.linspace(0.0, T, N + 1)
     xs, us = [], []
     for i, veh in enumerate(mission.vehicles):
-        pos = positions(rc.paths[i], N, rc.bumps[i], rc.across[i])
+        pos = positions(rc.paths[i], N, rc.bumps[i], rc.across[i], rc.warps[i] if rc.warps else 0.0)
         d = np.gradient(pos, t, axis=0)
         speed = np.linalg.norm(d, axis=1)
         heading = np.arctan2(d[:, 1], d[:, 0])
@@ -441,55 +478,102 @@ def classes(mission, decs, *, x0=None, goals=None, objective=None, T=None, k: Op
     prods = sorted(itertools.product(*[range(len(p)) for p in per]),
                    key=lambda ix: sum(per[i][j][2] for i, j in enumerate(ix)))[:4 * limit]  # some merge, below
     c_all, r_all = _circles(mission)
+    Dv = float(mission.vehicle_distance or 0.0)
+    in_pairs = sorted({v for n in pair_idx for v in (decs[n].i, decs[n].j)})
+    warp_sets = []
+    if pair_idx and objective != "time" and len(WARPS) ** len(in_pairs) <= MAX_WARP_SETS:
+        warp_sets = [tuple(dict(zip(in_pairs, ws)).get(i, 0.0) for i in range(V))
+                     for ws in itertools.product(WARPS, repeat=len(in_pairs))]
+
+    def cost_of(i, pos):
+        return costs[i].timed(pos, T) if objective != "time" else costs[i].path(pos)
+
     seen = {}
+
+    def keep(blocked, total, sides, paths, bumps, warps):
+        key = tuple(sides)
+        item = (blocked, total, key, paths, tuple(tuple(b) for b in bumps), tuple(warps))
+        if key not in seen or item[:2] < seen[key][:2]:
+            seen[key] = item
+
+    def meet(pos):
+        """Each pair's side where the two come closest in time; None where they come closer than D_v."""
+        out = []
+        for n in pair_idx:
+            i, j = decs[n].i, decs[n].j
+            gap = pos[j] - pos[i]
+            d2 = np.sum(gap * gap, axis=1)
+            k = int(np.argmin(d2))
+            if math.sqrt(float(d2[k])) < Dv:
+                return None
+            out.append(1 if float(gap[k] @ stbd[i]) < 0 else -1)
+        return tuple(out)
+
+    cache = {}  # (vehicle, its class, warp) -> (positions, cost)
     for ix in prods:
+        paths = tuple(per[i][j][1] for i, j in enumerate(ix))
+        finite = all(np.isfinite(per[i][j][2]) for i, j in enumerate(ix))
+        base = [0] * len(decs)
+        for i, j in enumerate(ix):
+            for n, s in zip(own[i], per[i][j][0]):
+                base[n] = s
+        if not pair_idx:
+            keep(False, sum(per[i][j][2] for i, j in enumerate(ix)), base, paths, [()] * V, [0.0] * V)
+            continue
+        # the ways of giving way by pace alone (who reaches the meeting first), the paths kept
+        reached = set()
+        for warps in warp_sets:
+            pos = []
+            for i in range(V):
+                key = (i, ix[i], warps[i])
+                if key not in cache:
+                    q = positions(paths[i], mission.N, (), stbd[i], warps[i])
+                    cache[key] = (q, cost_of(i, q) if np.isfinite(per[i][ix[i]][2]) else math.inf)
+                pos.append(cache[key][0])
+            ps = meet(pos)
+            if ps is None:
+                continue
+            sides = list(base)
+            for n, side in zip(pair_idx, ps):
+                sides[n] = side
+            reached.add(ps)
+            keep(False, sum(cache[i, ix[i], warps[i]][1] for i in range(V)), sides, paths, [()] * V, warps)
         for psides in itertools.product((+1, -1), repeat=len(pair_idx)):
+            if psides in reached:
+                continue
+            # else the pair decisions' bumps; the bumped guess's own sides (a bump can carry a path
+            # across an obstacle)
             bumps = [[] for _ in range(V)]
             for n, side in zip(pair_idx, psides):
                 for v, b in decs[n].bumps[side]:
                     bumps[v].append(b)
-            paths = tuple(per[i][j][1] for i, j in enumerate(ix))
-            sides = [0] * len(decs)
-            for i, j in enumerate(ix):
-                for n, s in zip(own[i], per[i][j][0]):
-                    sides[n] = s
-            for n, s in zip(pair_idx, psides):
-                sides[n] = s
-            clear, total = True, 0.0
-            if any(bumps):  # the bumped guess's own sides (a bump can carry a path across an obstacle)
-                pos = [positions(p, mission.N, b, stbd[i]) for i, (p, b) in enumerate(zip(paths, bumps))]
-                for n in pair_idx:  # who passes whom where the two come closest in time
-                    i, j = decs[n].i, decs[n].j
-                    gap = pos[j] - pos[i]
-                    near = gap[int(np.argmin(np.sum(gap * gap, axis=1)))]
-                    sides[n] = 1 if float(near @ stbd[i]) < 0 else -1
-                winds = False
-                for i in range(V):  # the obstacles' sides of the bumped path: its rays' crossings again
-                    if own[i]:
-                        cnt = _crossings(pos[i][:-1], pos[i][1:], c_all[[decs[n].o for n in own[i]]],
-                                         stbd[i]).astype(int).sum(axis=0)
-                        winds |= not np.all((cnt == 0) | (cnt == 1))
-                        for n, cn in zip(own[i], cnt):
-                            sides[n] = 1 if cn == 1 else -1
-                if winds:
-                    continue  # the bumps wind a path round an obstacle: no class to fly
-                if len(r_all):
-                    clear = all((np.linalg.norm(q[:, None, :] - c_all[None], axis=-1) >= r_all[None]).all()
-                                for q in pos)
-                for i, j in enumerate(ix):
-                    total += costs[i].path(pos[i]) if np.isfinite(per[i][j][2]) else math.inf
-            else:
-                total = sum(per[i][j][2] for i, j in enumerate(ix))
-            key = tuple(sides)
-            item = (not clear, total, key, paths, tuple(tuple(b) for b in bumps))
-            if key not in seen or item[:2] < seen[key][:2]:
-                seen[key] = item
+            pos = [positions(p, mission.N, b, stbd[i]) for i, (p, b) in enumerate(zip(paths, bumps))]
+            sides = list(base)
+            for n in pair_idx:  # who passes whom where the two come closest in time
+                i, j = decs[n].i, decs[n].j
+                gap = pos[j] - pos[i]
+                near = gap[int(np.argmin(np.sum(gap * gap, axis=1)))]
+                sides[n] = 1 if float(near @ stbd[i]) < 0 else -1
+            winds = False
+            for i in range(V):  # the obstacles' sides of the bumped path: its rays' crossings again
+                if own[i]:
+                    cnt = _crossings(pos[i][:-1], pos[i][1:], c_all[[decs[n].o for n in own[i]]],
+                                     _ray(stbd[i])).astype(int).sum(axis=0)
+                    winds |= not np.all((cnt == 0) | (cnt == 1))
+                    for n, cn in zip(own[i], cnt):
+                        sides[n] = 1 if cn == 1 else -1
+            if winds:
+                continue  # the bumps wind a path round an obstacle: no class to fly
+            clear = not len(r_all) or all(
+                (np.linalg.norm(q[:, None, :] - c_all[None], axis=-1) >= r_all[None]).all() for q in pos)
+            total = sum(cost_of(i, pos[i]) for i in range(V)) if finite else math.inf
+            keep(not clear, total, sides, paths, bumps, [0.0] * V)
     combos = sorted(seen.values(), key=lambda c: c[:2])
     if k is not None:
         combos = combos[:k]
     across = tuple(np.asarray(a, float) for a in stbd)
-    return [RoadClass(s, p, b, float(cst), r + 1, not blocked, across)
-            for r, (blocked, cst, s, p, b) in enumerate(combos)]
+    return [RoadClass(s, p, b, float(cst), r + 1, not blocked, across, w)
+            for r, (blocked, cst, s, p, b, w) in enumerate(combos)]
 
 
 def drawn(rc: RoadClass, n: int = 200) -> tuple:
