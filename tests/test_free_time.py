@@ -16,7 +16,7 @@ import pronto_jax as pj
 from pronto_jax.core.barrier import barrier as _beta
 from pronto_jax.core import free
 from pronto_jax.core import derivatives
-from pronto_jax.core.solver import _first_order_data, discretization
+from pronto_jax.core.solver import first_order_data, discretization
 
 # -- a double integrator with J(T) in closed form ------------------------------------------
 W_TIME, RHO, GOAL = 0.5, 50.0, np.array([1.0, 0.0])
@@ -114,8 +114,8 @@ def test_theta_gradient_and_step_derivatives_match_finite_differences():
     eps, delta = 1e-2, 1e-2
     disc = lambda th: discretization(free.with_theta(prob, th))  # noqa: E731
     d = disc(theta)
-    first = _first_order_data(d, x, u, eps, delta, jnp.eye(2), jnp.eye(1), jnp.eye(2))
-    q_next = first[1]
+    first = first_order_data(d, x, u, eps, delta, jnp.eye(2), jnp.eye(1), jnp.eye(2))
+    q_next = first.q_next
     terms = free.theta_terms(prob, disc, x, u, theta, q_next, eps, delta)
 
     def J(th):  # the discrete cost at fixed (x, u), bound barrier included
@@ -160,7 +160,7 @@ def test_augmented_lq_matches_dense_kkt_solve():
     @jax.jit  # one compiled program: op by op, these pieces take about a minute of small compiles
     def model(x, u, theta):
         d = disc(theta)
-        first = _first_order_data(d, x, u, eps, delta, jnp.eye(2), jnp.eye(1), jnp.eye(2))
+        first = first_order_data(d, x, u, eps, delta, jnp.eye(2), jnp.eye(1), jnp.eye(2))
         K, q_next, A, B, stages, hlx, hlu, mx = first
         W, Wl, _ = derivatives.newton_weights(d, x, u, eps, delta, stages, q_next)
         terms = free.theta_terms(prob, disc, x, u, theta, q_next, eps, delta)

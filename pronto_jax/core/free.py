@@ -273,16 +273,15 @@ def theta_regularizer(problem):
     return jnp.diag(jnp.asarray(1.0 / (hi - lo) ** 2))
 
 
-def descent_direction(problem, A, B, W, WN_x, Wl, terms: ThetaTerms, hlx, hlu, hQr, hRr, Pr1, mu):
+def descent_direction(problem, A, B, W, Wl, terms: ThetaTerms, hlx, hlu, hQr, hRr, Pr1, mu):
     """The four tiers of :func:`pronto_jax.core.descent.descent_direction` on the augmented system.
 
-    ``W``/``Wl``: the (x, u) Newton / Gauss-Newton weights of the solver (``WN_x``
-    unused: the augmented terminal Hessian ``terms.WN`` holds it).  The Gauss-Newton
+    ``W``/``Wl``: the (x, u) Newton / Gauss-Newton weights of the solver (the augmented
+    terminal Hessian ``terms.WN`` holds the terminal one).  The Gauss-Newton
     tier keeps the terminal Hessian (barriers of θ and of the terminal constraints)
     and drops the θ cross terms of the steps; the regularisers are ``diag(hQ_r, hR_r)``, ``P_r1`` and :func:`theta_regularizer`.
     Returns ``(FreeDirection, kind, mu_used)``.
     """
-    del WN_x
     n = A.shape[-1]
     Rt = theta_regularizer(problem)
     first = jnp.zeros_like(W).at[:, :n, :n].set(hQr).at[:, n:, n:].set(hRr)
@@ -306,17 +305,17 @@ def descent_direction(problem, A, B, W, WN_x, Wl, terms: ThetaTerms, hlx, hlu, h
     return first_usable(solve_lq, mu)
 
 
-def direction(problem, disc, d, x, u, theta, eps, delta, W, Wl, first, Qr, Rr, Pr1, mu):
+def direction(problem, disc, d, x, u, theta, eps, delta, first, *, W, Wl, Q_r, R_r, P_r1, mu):
     """The solver's descent direction with free θ: ``((Direction, δθ), kind, mu_used)``.
 
-    ``disc(θ) -> Discretization`` at θ; ``d = disc(θ)``; ``W``, ``Wl`` the (x, u)
-    Newton and Gauss-Newton weights and ``first`` the solver's first-order data at
-    ``(x, u)`` (regulator gains, costates, linearisation, gradients).
+    ``disc(θ) -> Discretization`` at θ; ``d = disc(θ)``; ``first`` the solver's first-order
+    data at ``(x, u)`` (:class:`pronto_jax.core.solver.FirstOrder`: regulator gains, costates,
+    linearisation, gradients); ``W``, ``Wl`` the (x, u) Newton and Gauss-Newton weights;
+    ``Q_r``, ``R_r``, ``P_r1`` the regulator's weights; ``mu`` the Levenberg-Marquardt shift.
     """
     from pronto_jax.core.descent import Direction
-    _, q_next, A, B, _, hlx, hlu, _ = first
-    terms = theta_terms(problem, disc, x, u, theta, q_next, eps, delta)
-    fd, kind, mu_used = descent_direction(problem, A, B, W, None, Wl, terms, hlx, hlu,
-                                          d.h * Qr, d.h * Rr, Pr1, mu)
+    terms = theta_terms(problem, disc, x, u, theta, first.q_next, eps, delta)
+    fd, kind, mu_used = descent_direction(problem, first.A, first.B, W, Wl, terms, first.hlx, first.hlu,
+                                          d.h * Q_r, d.h * R_r, P_r1, mu)
     return (Direction(fd.z, fd.v, fd.slope, fd.ok), fd.dtheta), kind, mu_used
 

@@ -159,7 +159,7 @@ def prepare(problem: Problem, x_curve, u_curve, K_curve=None, *, options: Option
         A0, B0, _ = derivatives.linearize(d, x_curve, u_curve)
         K_curve = regulator(A0, B0, d.h * data.Q_r, d.h * data.R_r, data.P_r1)
     x, u = project(d.step, x_curve[0], x_curve, u_curve, K_curve, d.t)
-    K, q_next, A, B, stages, hlx, hlu, mx = solver._first_order_data(d, x, u, eps, delta, data.Q_r, data.R_r,
+    K, q_next, A, B, stages, hlx, hlu, mx = solver.first_order_data(d, x, u, eps, delta, data.Q_r, data.R_r,
                                                                      data.P_r1)
     W, Wl, WN = derivatives.newton_weights(d, x, u, eps, delta, stages, q_next)
     h = d.h

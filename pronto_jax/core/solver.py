@@ -51,7 +51,7 @@ from pronto_jax.core.projection import project
 from pronto_jax.core.regulator import regulator_and_costate
 from pronto_jax.core.solution import History, Solution, Status
 
-__all__ = ["solve", "coarsen_guess", "coarse_problem", "coarse_options", "refine", "newton_step_data", "discretization", "Discretization", "TRACE_COUNT"]
+__all__ = ["solve", "coarsen_guess", "coarse_problem", "coarse_options", "refine", "newton_step_data", "first_order_data", "FirstOrder", "discretization", "Discretization", "TRACE_COUNT"]
 
 #: Number of times the solve has been traced (compiled) in this process.
 TRACE_COUNT = {"solve": 0}
@@ -155,21 +155,32 @@ def _forward_fill(x, threshold):
     return out
 
 
-def _first_order_data(d: Discretization, x, u, eps, delta, Qr, Rr, Pr1):
+class FirstOrder(NamedTuple):
+    """The first-order data of an iterate ``(x, u)`` (:func:`first_order_data`)."""
+    K: jax.Array  # (N, m, n) the regulator's gains
+    q_next: jax.Array  # (N, n) its closed-loop costates q_1 … q_N
+    A: jax.Array  # (N, n, n) ∂f/∂x of the step map
+    B: jax.Array  # (N, n, m) ∂f/∂u
+    stages: object  # the integrator's stages (for the second derivatives)
+    hlx: jax.Array  # (N+1, n) the gradient of the cost in x (terminal row last)
+    hlu: jax.Array  # (N, m) in u
+    mx: jax.Array  # the barrier's first-order terms (:func:`pronto_jax.core.derivatives.gradients`)
+
+
+def first_order_data(d: Discretization, x, u, eps, delta, Qr, Rr, Pr1) -> FirstOrder:
     """Linearisation, gradients, regulator and costate at ``(x, u)`` (any curve)."""
     h = d.h
     A, B, stages = derivatives.linearize(d, x, u)
     hlx, hlu, mx = derivatives.gradients(d, x, u, eps, delta)
     K, q_next = regulator_and_costate(A, B, hlx, hlu, mx, h * Qr, h * Rr, Pr1)
-    return K, q_next, A, B, stages, hlx, hlu, mx
+    return FirstOrder(K, q_next, A, B, stages, hlx, hlu, mx)
 
 
-def _direction(d: Discretization, x, u, eps, delta, Qr, Rr, Pr1, mu, first):
-    """Second-order weights and the descent direction, from :func:`_first_order_data`."""
+def _direction(d: Discretization, x, u, eps, delta, Qr, Rr, Pr1, mu, first: FirstOrder):
+    """Second-order weights and the descent direction, from :func:`first_order_data`."""
     h = d.h
-    K, q_next, A, B, stages, hlx, hlu, mx = first
-    W, Wl, WN = derivatives.newton_weights(d, x, u, eps, delta, stages, q_next)
-    return descent_direction(A, B, W, WN, hlx, hlu, mx, h * Qr, h * Rr, Pr1, Wl, mu)
+    W, Wl, WN = derivatives.newton_weights(d, x, u, eps, delta, first.stages, first.q_next)
+    return descent_direction(first.A, first.B, W, WN, first.hlx, first.hlu, first.mx, h * Qr, h * Rr, Pr1, Wl, mu)
 
 
 def newton_step_data(d: Discretization, x, u, eps, delta, Qr, Rr, Pr1, mu=1e-2):
@@ -177,9 +188,9 @@ def newton_step_data(d: Discretization, x, u, eps, delta, Qr, Rr, Pr1, mu=1e-2):
 
     Returns ``(K, direction, kind, mu_used)`` (see :func:`descent.descent_direction`).
     """
-    first = _first_order_data(d, x, u, eps, delta, Qr, Rr, Pr1)
+    first = first_order_data(d, x, u, eps, delta, Qr, Rr, Pr1)
     direction, kind, mu_used = _direction(d, x, u, eps, delta, Qr, Rr, Pr1, mu, first)
-    return first[0], direction, kind, mu_used
+    return first.K, direction, kind, mu_used
 
 
 # -- the steps of one pass of the loop ---------------------------------------------------------
@@ -189,8 +200,8 @@ def _regulator_pass(c: _Solve, s: _LoopState, eps, delta, projecting):
     Projecting an inputs guess, ``K`` is 0: its open-loop rollout.
     """
     data = c.data
-    first = _first_order_data(c.d, s.x, s.u, eps, delta, data.Q_r, data.R_r, data.P_r1)
-    K = first[0]
+    first = first_order_data(c.d, s.x, s.u, eps, delta, data.Q_r, data.R_r, data.P_r1)
+    K = first.K
     if not c.cfg.from_curve:
         K = jnp.where(projecting, 0.0, K)
     return first, K
@@ -203,9 +214,9 @@ def _newton_direction(c: _Solve, s: _LoopState, eps, delta, first, iterate):
 
     def newton():
         if c.disc is not None:  # free parameters: the augmented Newton step (pronto_jax.core.free)
-            W, Wl, _ = derivatives.newton_weights(c.d, s.x, s.u, eps, delta, first[4], first[1])
-            return free.direction(c.problem, c.disc, c.d, s.x, s.u, s.theta, eps, delta, W, Wl, first,
-                                  data.Q_r, data.R_r, data.P_r1, s.mu)
+            W, Wl, _ = derivatives.newton_weights(c.d, s.x, s.u, eps, delta, first.stages, first.q_next)
+            return free.direction(c.problem, c.disc, c.d, s.x, s.u, s.theta, eps, delta, first, W=W, Wl=Wl,
+                                  Q_r=data.Q_r, R_r=data.R_r, P_r1=data.P_r1, mu=s.mu)
         dirn, kind, mu_used = _direction(c.d, s.x, s.u, eps, delta, data.Q_r, data.R_r, data.P_r1, s.mu, first)
         return (dirn, jnp.zeros_like(s.theta)), kind, mu_used
 
