@@ -168,9 +168,12 @@ def _numbers(res, loop_s=None):
     return out
 
 
-def bench(out=None, *, horizon=100, period=0.5, max_iter=5, acados=True, log=print) -> dict:
+def bench(out=None, *, horizon=100, period=0.5, max_iter=5, acados=True, crossing=True, log=print) -> dict:
     """Two lock-step runs (the first compiles), the second's numbers; ``out/replan_rti_vs_full.png``
-    (:func:`pronto_jax.app.plot.replan_compare`) when ``out`` is given."""
+    (:func:`pronto_jax.app.plot.replan_compare`) when ``out`` is given.  With ``crossing`` also the
+    two-vehicle crossing whose obstacle appears at t = 20 s (``missions/crossing_two_vehicles*.toml``),
+    PRONTO's two loops in lock step, one run (compiles excluded from the re-plan times), the re-plan
+    made from scratch reported (``crossing``; figure ``replan_rti_vs_full_crossing.png``)."""
     from pronto_jax.app import examples, plot
     from pronto_jax.missions.file import load_mission
 
@@ -205,6 +208,30 @@ def bench(out=None, *, horizon=100, period=0.5, max_iter=5, acados=True, log=pri
             f"({v['worst_over_median']:.1f}x), {v['rate_hz']:.0f} re-plans/s; reached {v['reached']} "
             f"({v['terminal_position_error_m']:.3f} m), constraints held {v['constraints_held']}, "
             f"{v['energy_wh']:.4f} Wh")
+    if crossing:
+        root = os.path.dirname(truth_file())
+        cm = load_mission(os.path.join(root, "crossing_two_vehicles.toml"))
+        ct = load_mission(os.path.join(root, "crossing_two_vehicles_truth.toml"))
+        log("replan loops (rti, full): the two-vehicle crossing, an obstacle appearing at t = 20 s")
+        cruns = lockstep(cm, ct, kinds=("rti", "full"), horizon=horizon, period=period, max_iter=max_iter, log=log)
+        c = {}
+        for k, (res, _) in cruns.items():
+            v = _numbers(res)
+            s = res.summary()
+            fresh = [p for p in res.plans if p.kind == "fresh"]
+            v.update(fresh=[dict(t=p.t0, seconds=p.seconds, status=p.status, route=p.route) for p in fresh],
+                     min_vehicle_separation_m=s["min_vehicle_separation_m"])
+            c[names[k]] = v
+        r["crossing"] = c
+        if out:
+            fig = plot.replan_compare({names[k]: res for k, (res, _) in cruns.items()},
+                                      title="two vehicles crossing, an obstacle appearing at t = 20 s")
+            r["figure_crossing"] = plot.save_figure(fig, os.path.join(out, "replan_rti_vs_full_crossing.png"))
+        for name, v in c.items():
+            fr = "; ".join(f"t = {f['t']:g} s: {1e3 * f['seconds']:.0f} ms, {f['status']}, {f['route']}" for f in v["fresh"])
+            log(f"crossing, {name}: median {1e3 * v['median_s']:.2f} ms, worst {1e3 * v['worst_s']:.2f} ms; reached "
+                f"{v['reached']} ({v['terminal_position_error_m']:.3f} m), constraints held {v['constraints_held']}; "
+                f"from scratch: {fr}")
     return r
 
 
@@ -251,6 +278,16 @@ def markdown(r) -> str:
                      f"{ms('interface_median_s')} |")
     if r.get("acados_skipped"):
         lines += ["", f"acados: {r['acados_skipped']}"]
+    if r.get("crossing"):
+        lines += ["", "Two vehicles crossing, an obstacle appearing at t = 20 s (PRONTO's loops in lock step; "
+                  "warm re-plans' times, the re-plan from scratch apart):", "",
+                  "| loop | re-plans | median (ms) | worst | reached (m) | constraints | closest (m) | "
+                  "from scratch at t = 20 s |", "|---|---|---|---|---|---|---|---|"]
+        for name, v in r["crossing"].items():
+            fr = "; ".join(f"{1e3 * f['seconds']:.0f} ms, {f['status']}, {f['route']}" for f in v["fresh"])
+            lines.append(f"| {name} | {v['replans']} | {1e3 * v['median_s']:.2f} | {1e3 * v['worst_s']:.2f} | "
+                         f"{v['reached']} ({v['terminal_position_error_m']:.3f}) | {v['constraints_held']} | "
+                         f"{v['min_vehicle_separation_m']:.2f} | {fr} |")
     return "\n".join(lines) + "\n"
 
 

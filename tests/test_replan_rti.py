@@ -153,3 +153,65 @@ def test_two_vehicles_obstacle_appears_halfway_rti():
     after = res.executed.t >= 20.0
     for i in range(2):
         assert np.min(np.hypot(ex[i, after, 0] - 27.5, ex[i, after, 1] - 9.0)) >= 1.5
+
+
+FORMATION_TOML = """
+[mission]
+name = "formation_two_vehicles"
+objective = "energy"
+T = 60.0
+N = 300
+
+[current]
+kind = "uniform"
+velocity = [0.1, -0.05]
+
+[[vehicles]]
+name = "leader"
+start = [0.0, 0.0, 0.0]
+goal = [60.0, 20.0, "pi/2"]
+
+[[vehicles]]
+name = "wingman"
+start = [-5.0, 6.0, 0.0]
+goal = [54.0, 15.0, "pi/2"]   # its formation place at the leader's goal
+
+[[obstacles]]
+center = [18.0, -5.0]
+radius = 1.5
+safety = 0.5
+
+[[obstacles]]
+center = [48.0, 4.0]
+radius = 1.5
+safety = 0.5
+
+[safety]
+vehicle_distance = 3.0
+
+[formation]
+leader = 1
+offsets = [[0.0, 0.0], [-5.0, 6.0]]
+weight = 0.05
+
+[tuning]
+terminal_position = 200.0
+"""
+
+
+@pytest.mark.slow
+def test_formation_rti():
+    """A formation of two (the wingman's place in the leader's frame a running cost) re-planned by
+    the real-time iteration in a truth with another current: both goals reached, the obstacles
+    and the vehicle distance held."""
+    m = loads_mission(FORMATION_TOML)
+    truth = loads_mission(FORMATION_TOML.replace("velocity = [0.1, -0.05]", "velocity = [0.0, -0.15]"))
+    res = replan.replan(m, truth, rti=True)
+    s = res.summary()
+    assert s["rti_steps"] == s["replans"] and s["rejected_replans"] == 0
+    assert s["reached"] and s["constraints_held"]
+    assert s["open_loop_terminal_position_error_m"] > 2 * POSITION_TOL_M
+    ex = res.executed.x
+    assert np.min(np.hypot(*(ex[0, :, :2] - ex[1, :, :2]).T)) >= 3.0
+    for c in ((18.0, -5.0), (48.0, 4.0)):
+        assert np.min(np.hypot(ex[:, :, 0] - c[0], ex[:, :, 1] - c[1])) >= 2.0

@@ -697,7 +697,7 @@ def replan_compare(results: dict, *, title: Optional[str] = None):
         ax.set_ylim(lims[:, 2].min(), lims[:, 3].max())
         if ax.get_legend() is not None:
             ax.get_legend().remove()
-    fig.legend(handles, names, loc="outside lower center", ncol=min(len(names), 8), fontsize=8)
+    fig.legend(handles, names, loc="outside lower center", ncol=min(len(names), 5), fontsize=8)
     ax = fig.add_subplot(grid[1, :])
     for j, lab in enumerate(labels):
         re = results[lab].plans[1:]
@@ -717,7 +717,7 @@ def replan_compare(results: dict, *, title: Optional[str] = None):
     ax.set_xlabel("mission time of the re-plan (s)")
     ax.set_ylabel("re-plan time, wall (ms)")
     ax.grid(True, which="both", lw=0.3, alpha=0.5)
-    ax.legend(loc="upper right", fontsize=8, framealpha=0.8, ncol=2)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=8)
     if title is not None:
         fig.suptitle(title, fontsize=10)
     return fig

@@ -58,6 +58,22 @@ problem from the start, parked far away
 take the mission time: the re-plan problem's own grid starts at 0, so they are called with
 ``t + t0`` (``params["t0"]``, data), which keeps time-varying currents right.
 
+With ``rti`` (``pronto-jax replan --rti``) a warm re-plan is one real-time iteration
+(:mod:`pronto_jax.core.rti`) instead of the bounded solve, as two compiled programs: the
+*preparation*, made before the state at ``t`` is measured (with the current correction known
+then, the previous period's), shifts the previous plan and its regulator onto ``[t, T]``,
+projects it from the state it predicts and factorises the Newton step there; the *feedback*,
+given the measured state and the correction just learnt, runs the prepared sweep from the
+state's deviation (the correction's change enters as the gaps of the predicted trajectory in the
+new dynamics) and one projection.  The barrier is the one of stage ``rti_stage`` (default -2,
+the stage before the last: ε = 0.01, δ ≈ 1.7e-3 for the missions' default schedule).  At the
+last stage (δ = 1e-4) Example 2's plans hug the safety circle, where a full step from the
+shifted plan lands in the barrier's stiff polynomial region, and the preparation keeps falling
+back on shifted Newton steps (the flight still ends 0.40 m off, 3.26 Wh, with preparations two to
+three times as long); one stage earlier the step is a plain Newton step after the first periods
+(0.40 m, 3.23 Wh, against the bounded re-plan's 0.37 m, 3.30 Wh).  A step whose plan is not finite is rejected and the bounded re-plan made in
+the same period.  ``PlanRecord.prepare_seconds`` and ``feedback_seconds`` time the two phases.
+
 The open-loop reference is the first plan flown under its own feedback law in the same
 truth, without re-planning (``open_loop_terminal_position_error_m``).
 """
