@@ -5,8 +5,9 @@ radius 0.6-1.6 m near it, a uniform or a shear current, three in ten with a seco
 crossing the first's route): the multi-start (:func:`pronto_jax.missions.multistart.solve_energy`,
 its default ``starts``) against IPOPT (CasADi, :func:`pronto_bench.peers.ipopt_peer`, hard
 constraints, the same discrete problem) started from the roadmap's guess of every class the
-roadmap lists (:data:`LISTED`, more than the multi-start solves), its best kept.  Energies of
-both recomputed from the propeller speeds (the power polynomials of MedusaParams).
+roadmap lists (:data:`LISTED`, more than the multi-start solves), its best valid plan kept (an
+IPOPT solution that ends off the goal or enters a safety circle is none: :func:`ipopt_plan_fault`).
+Energies of both recomputed from the propeller speeds (the power polynomials of MedusaParams).
 
     python -m pronto_bench.roadmap_classes --missions 32 --seed 33 --out bench/roadmap.json
 
@@ -69,8 +70,42 @@ def energy_wh(mission, u) -> float:
     return total
 
 
-def ipopt_in_classes(mission, classes):
-    """IPOPT (hard constraints) from the roadmap's guess of each class: ``[(rank, Wh or inf)]``."""
+def ipopt_plan_fault(mission, x, u) -> str:
+    """Why IPOPT's grid solution ``x (N+1, 6V)``, ``u (N, 2V)`` is no valid plan by the tests a
+    PRONTO plan passes on its grid (pronto_jax.missions.plan: the goal within POSITION_TOL_M and
+    HEADING_TOL_DEG, every safety circle and D_v kept, propeller speeds within their bounds), to
+    1 mm; "" when it is one."""
+    from pronto_jax.missions import plan
+    V = mission.n_vehicles
+    X = np.asarray(x).reshape(-1, V, 6)
+    U = np.asarray(u).reshape(-1, V, 2)
+    for i, v in enumerate(mission.vehicles):
+        g = np.asarray(v.goal, float)
+        if math.hypot(*(X[-1, i, :2] - g[:2])) > plan.POSITION_TOL_M:
+            return f"vehicle {i + 1} ends {math.hypot(*(X[-1, i, :2] - g[:2])):.2f} m from its goal"
+        dpsi = abs((X[-1, i, 2] - g[2] + math.pi) % (2 * math.pi) - math.pi)
+        if math.degrees(dpsi) > plan.HEADING_TOL_DEG:
+            return f"vehicle {i + 1} ends {math.degrees(dpsi):.1f} deg off its goal heading"
+        p = v.params
+        if U[:, i].min() < float(p.n_min) - 1e-3 or U[:, i].max() > float(p.n_max) + 1e-3:
+            return f"vehicle {i + 1}'s propeller speeds outside their bounds"
+        for o in mission.obstacles:
+            d = np.hypot(X[:, i, 0] - o.center[0], X[:, i, 1] - o.center[1]).min() - o.clearance_radius
+            if d < -1e-3:
+                return f"vehicle {i + 1} enters a safety circle by {-d:.3f} m"
+    if V > 1 and mission.vehicle_distance:
+        for i in range(V):
+            for j in range(i + 1, V):
+                d = np.hypot(*(X[:, i, :2] - X[:, j, :2]).T).min()
+                if d < mission.vehicle_distance - 1e-3:
+                    return f"vehicles {i + 1}-{j + 1} {d:.2f} m apart"
+    return ""
+
+
+def ipopt_in_classes(mission, classes, faults=None):
+    """IPOPT (hard constraints) from the roadmap's guess of each class: ``[(rank, Wh or inf)]``,
+    inf where IPOPT failed or its solution is no valid plan (:func:`ipopt_plan_fault`; the reason
+    appended to ``faults`` when given)."""
     from pronto_bench import peers
     from pronto_jax.missions import build, roadmap
     prob = build.build_problem(mission)
@@ -80,7 +115,10 @@ def ipopt_in_classes(mission, classes):
     for c in classes:
         gx, gu = (np.asarray(a) for a in roadmap.guess(mission, mission.T, c))
         r = peer.solve(x_guess=gx, u_guess=gu)
-        e = energy_wh(mission, np.asarray(r.u).reshape(-1, V, 2).transpose(1, 0, 2)) if r.success else math.inf
+        why = ipopt_plan_fault(mission, r.x, r.u) if r.success else f"IPOPT: {r.status}"
+        e = energy_wh(mission, np.asarray(r.u).reshape(-1, V, 2).transpose(1, 0, 2)) if not why else math.inf
+        if why and faults is not None:
+            faults.append(f"rank {c.rank}: {why}")
         out.append((c.rank, e))
     return out
 
@@ -96,7 +134,8 @@ def evaluate(seed: int) -> dict:
     t = time.perf_counter()
     res = ms.solve_energy(m)
     t_plan = time.perf_counter() - t
-    ip = ipopt_in_classes(m, listed)
+    faults = []
+    ip = ipopt_in_classes(m, listed, faults)
     finite = [(e, r) for r, e in ip if math.isfinite(e)]
     best, best_rank = min(finite) if finite else (math.inf, None)
     e = float(res.total_energy_wh) if res.valid else math.inf
@@ -105,7 +144,8 @@ def evaluate(seed: int) -> dict:
                 classes=len(listed), roadmap_ms=1e3 * t_road, valid=bool(res.valid), energy_wh=e,
                 ipopt_wh=best, ipopt_rank=best_rank, ratio=(e / best if math.isfinite(best) else None),
                 chosen_rank=None if chosen is None else chosen.rank, starts=len(res.candidates),
-                plan_s=t_plan, feasible=bool(res.valid or finite), ipopt=[[r, e] for r, e in ip])
+                plan_s=t_plan, feasible=bool(res.valid or finite), ipopt=[[r, e] for r, e in ip],
+                ipopt_faults=faults)
 
 
 def summary(rows) -> dict:
