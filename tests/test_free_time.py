@@ -319,7 +319,7 @@ def test_weighted_tradeoff_matches_the_fixed_T_sweep():
     """energy + w·T with T free, one batched call over w; at each T*(w) the fixed-T problem's minimum
     energy is the same (0.5 %), and its slope dE*/dT there is −w (the optimality condition in T)."""
     from pronto_jax.app import examples
-    from pronto_jax.missions import build, mintime, plan
+    from pronto_jax.missions import build, mintime, plan, programs
     from pronto_jax.diff.sensitivity import replace_data
     mis = examples.example1("time", N=100)
     weights = np.array([2.0, 4.0, 8.0])
@@ -332,7 +332,7 @@ def test_weighted_tradeoff_matches_the_fixed_T_sweep():
     opts = mintime.time_options(mis)
     gx, gu = build.guess(mis, 23.0)
     st = build.structure_of(mis)
-    sweep = jax.jit(jax.vmap(lambda TT: plan._solve_and_check(st, replace_data(fixed, T=TT), (gx, gu), opts)))
+    sweep = jax.jit(jax.vmap(lambda TT: programs.solve_and_check(st, replace_data(fixed, T=TT), (gx, gu), opts)))
     sols, _, mts = sweep(jnp.asarray(T))
     E = np.asarray(jnp.sum(mts["energy_wh"], axis=1))
     assert np.all(np.asarray(sols.status) == 0)

@@ -16,6 +16,7 @@ from pronto_jax.ocean import fields as ocean, synthetic
 from pronto_jax.ocean.currents import Current
 from pronto_jax.ocean.geo import Geo
 from pronto_jax.missions import plan
+from pronto_jax.runtime import exec_cache
 from pronto_jax.missions.file import MissionFileError, load_mission
 from pronto_jax.missions.spec import Mission, Vehicle
 
@@ -117,11 +118,11 @@ def test_uniform_file_gives_the_uniform_plan(uniform_pair):
 
 @pytest.mark.slow  # the default suite's cold compile time (issue 13); CI runs it
 def test_time_varying_file_gives_the_analytic_plan(files, uniform_pair):
-    before = len(plan._EXECUTABLES)
+    before = exec_cache.loaded()
     mission = Mission(vehicles=VEHICLES, T=30.0, N=100, geo=GEO,
                       current=ocean.load_field(files["poly"], geo=GEO).current())
     grid = plan.solve_energy(mission)
-    assert len(plan._EXECUTABLES) == before  # same grid shape: the uniform file's compiled solve
+    assert exec_cache.loaded() == before  # same grid shape: the uniform file's compiled solve
     ref = plan.solve_energy(mission.replace(current=Current.custom(poly_fn)))
     assert grid.valid and ref.valid
     c1, c2 = float(grid.solution.cost), float(ref.solution.cost)

@@ -24,7 +24,7 @@ def test_rk4_tableau_without_diffrax_is_the_diffrax_one():
 
 def test_plan_path_imports_no_diffrax_optax_or_matplotlib():
     code = ("import sys, pronto_jax; from pronto_jax.app import cli, examples; "
-            "from pronto_jax.missions import plan, build, solve_mission; "
+            "from pronto_jax.missions import plan, programs, build, solve_mission; "
             "m = examples.example2(); build.build_problem(m); build.guess(m, 35.0); "
             "print([k for k in ('diffrax', 'optax', 'equinox', 'matplotlib') if k in sys.modules])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
@@ -107,7 +107,7 @@ import json, sys, time
 t0 = time.perf_counter()
 from pronto_jax.app import examples
 from pronto_jax.runtime import exec_cache
-from pronto_jax.missions import plan
+from pronto_jax.missions import plan, programs
 from pronto_jax.missions.spec import Obstacle
 obs = [Obstacle((20.0, 2.5), 1.0, 0.5), Obstacle((10.0, 3.0), 0.8, 0.5), Obstacle((31.0, -1.0), 0.6, 0.5)]
 n = int(sys.argv[1])
@@ -197,7 +197,7 @@ import jax
 from jax._src import compiler
 from pronto_jax.app import examples
 from pronto_jax.core import verify
-from pronto_jax.missions import plan
+from pronto_jax.missions import plan, programs
 (solve, a0, s0), (check, a1, s1) = plan.single_program(examples.example1("energy", N=60), 33.0)
 sol = jax.eval_shape(functools.partial(solve, **s0), *a0)
 if sys.argv[1] == "primed":
@@ -251,17 +251,17 @@ def test_program_options_of_a_plan():
     """The verification compiles without LLVM optimisation; the last solve, which finishes
     compiling alone, with its code generation split across the cores; the rest as XLA does."""
     from pronto_jax.app import examples
-    from pronto_jax.missions import plan
+    from pronto_jax.missions import plan, programs
 
     assert jax.default_backend() == "cpu"
-    assert 2 <= plan.codegen_parts() <= 8 and plan.codegen_parts() <= max(2, os.cpu_count())
-    cores = {"xla_cpu_parallel_codegen_split_count": plan.codegen_parts()}
+    assert 2 <= programs.codegen_parts() <= 8 and programs.codegen_parts() <= max(2, os.cpu_count())
+    cores = {"xla_cpu_parallel_codegen_split_count": programs.codegen_parts()}
     three = plan.single_program(examples.example1("energy", T=33.0), 33.0, coarse=True)
-    assert [fn for fn, _, _ in three] == [plan._solve_program, plan._refine_program, plan._check_program]
-    assert [plan.program_options(three, i) for i in range(3)] == [{}, cores, plan.CHECK_CPU_OPTIONS]
+    assert [fn for fn, _, _ in three] == [programs.solve_program, programs.refine_program, programs.check_program]
+    assert [programs.program_options(three, i) for i in range(3)] == [{}, cores, programs.CHECK_CPU_OPTIONS]
     two = plan.single_program(examples.example1("time"), 20.0, objective="time", search=True)
-    assert [plan.program_options(two, i) for i in range(2)] == [cores, plan.CHECK_CPU_OPTIONS]
-    assert plan.CHECK_CPU_OPTIONS == {"xla_backend_optimization_level": 0}
+    assert [programs.program_options(two, i) for i in range(2)] == [cores, programs.CHECK_CPU_OPTIONS]
+    assert programs.CHECK_CPU_OPTIONS == {"xla_backend_optimization_level": 0}
 
 
 def test_when_busy_runs_once_when_the_interpreter_next_waits_for_xla(tmp_path, monkeypatch):

@@ -5,7 +5,7 @@ import pytest
 
 from pronto_jax.app import cli, examples, warmup
 from pronto_jax.runtime import exec_cache
-from pronto_jax.missions import build, plan
+from pronto_jax.missions import build, plan, programs
 from pronto_jax.missions.spec import Obstacle
 
 
@@ -122,7 +122,7 @@ def test_a_plan_takes_the_coarse_start_once_its_coarse_solve_is_compiled(tmp_pat
     warm = warmup.programs(vehicles=[1], obstacles=[0], N=500, currents=["shear_tanh"], objectives=["energy"])[0]
     assert _key(warm) == _chain_key(full)
     fn, args, static = full[0]
-    (tmp_path / (exec_cache.key_of(fn, args, static, plan.program_options(full, 0)) + ".exe")).write_bytes(b"")
+    (tmp_path / (exec_cache.key_of(fn, args, static, programs.program_options(full, 0)) + ".exe")).write_bytes(b"")
     assert plan.coarse_ready(full)
     assert _chain_key(plan.single_program(ex1, 33.0)) == _chain_key(full)
     assert names(plan.single_program(ex1, 33.0, coarse=False)) == ["_solve_program", "_check_program"]

@@ -22,7 +22,7 @@ OBJECTIVES = ("energy", "time")
 
 class Program(NamedTuple):
     """What one mission shape compiles: a label and either a ``(jitted function, args,
-    static args)`` triple or, for a single plan, :func:`pronto_jax.missions.plan.single_program`'s
+    static args)`` triple or, for a single plan, :func:`pronto_jax.missions.programs.single_program`'s
     list (solve and verification, after a coarse solve for a minimum-energy plan: the warm
     plans of a shape warmed up take the coarse-to-fine start)."""
 

@@ -179,7 +179,7 @@ def diffrax_ready():
     (about 1 s of a fresh process's start).  Its Runge-Kutta step checks its constant
     result with ``diffrax.is_okay`` while being traced, which runs (and so compiles) two
     tiny computations.  Run while at most one of a plan's programs compiles in the background
-    (:func:`pronto_jax.missions.plan.prepare_single`), they take milliseconds; while two
+    (:func:`pronto_jax.missions.programs.prepare_single`), they take milliseconds; while two
     compile, they wait seconds for XLA's busy compile threads.
     """
     import diffrax

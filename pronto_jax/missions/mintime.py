@@ -27,8 +27,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from pronto_jax.core import free, solver
+from pronto_jax.core.options import Options
 from pronto_jax.core.solution import Status
-from pronto_jax.missions import build, plan
+from pronto_jax.missions import build, plan, programs, result, search
 from pronto_jax.missions.spec import Mission
 
 TIME_POSITION_TOL_M = 0.25
@@ -130,15 +131,15 @@ def free_time_programs(mission: Mission, *, x0=None, goals=None, guess=None, T_b
     prob = time_problem(mission, x0=x0, goals=goals, T_bounds=T_bounds, T0=T0)
     g = build.guess(mission, float(prob.T), x0=x0, goals=goals) if guess is None else guess
     opts = time_options(mission)
-    check = (plan._check_program, (prob, None), dict(structure=build.structure_of(mission)))
-    direct = [(plan._solve_program, (prob, g), dict(options=opts)), check]
+    check = (programs.check_program, (prob, None), dict(structure=build.structure_of(mission)))
+    direct = [(programs.solve_program, (prob, g), dict(options=opts)), check]
     hi = float(prob.free[0][2])
     c = 1 if coarse is False or not isinstance(g, tuple) else build.coarse_factor(mission, T=hi, x0=x0, goals=goals)
     if c == 1:
         return prob, direct
     pc, gc = solver.coarse_problem(prob, g, c)
-    chain = [(plan._solve_program, (pc, gc), dict(options=solver.coarse_options(opts))),
-             (plan._refine_program, (prob, None, g), dict(options=opts)), check]
+    chain = [(programs.solve_program, (pc, gc), dict(options=solver.coarse_options(opts))),
+             (programs.refine_program, (prob, None, g), dict(options=opts)), check]
     return prob, (chain if coarse or plan.coarse_ready(chain) else direct)
 
 
@@ -147,25 +148,25 @@ def solve_free_time(mission: Mission, *, x0=None, goals=None, guess=None, T_boun
     the middle of ``T_bounds`` did not converge and was started again from :func:`retry_T`;
     the message says so).  ``coarse``: the
     coarse-to-fine start (:func:`free_time_programs`)."""
-    prob, programs = free_time_programs(mission, x0=x0, goals=goals, guess=guess, T_bounds=T_bounds, coarse=coarse)
-    (sol, resim, mt), timing = plan._run_single(programs)
+    prob, progs = free_time_programs(mission, x0=x0, goals=goals, guess=guess, T_bounds=T_bounds, coarse=coarse)
+    (sol, resim, mt), timing = programs.run_single(progs)
     note, solves = "", 1
     if guess is None and not bool(sol.converged) and int(sol.status) != int(Status.INFEASIBLE):
         # not converged from the middle of the bounds: once more from lower down (the same programs)
         T_retry = retry_T(mission, T_bounds)
-        prob2, programs2 = free_time_programs(mission, x0=x0, goals=goals, T_bounds=T_bounds, coarse=coarse,
-                                              T0=T_retry)
-        (sol2, resim2, mt2), timing2 = plan._run_single(programs2)
+        prob2, progs2 = free_time_programs(mission, x0=x0, goals=goals, T_bounds=T_bounds, coarse=coarse,
+                                           T0=T_retry)
+        (sol2, resim2, mt2), timing2 = programs.run_single(progs2)
         timing, solves = (timing[0] + timing2[0], timing[1] + timing2[1]), 2
         if bool(sol2.converged):
             prob, sol, resim, mt = prob2, sol2, resim2, mt2
             note = f" (started again from T = {T_retry:.4g} s: the solve from the middle of T_bounds did not converge)"
     T_star = float(sol.theta["T"])
-    res = plan._result(mission, "time", T_star, sol, resim, mt, timing=timing, solves=solves)
+    res = result.mission_result(mission, "time", T_star, sol, resim, mt, timing=timing, solves=solves)
     res.message += note
     lo, hi = prob.free[0][1:]
     if T_star < lo + BOUND_NOTE * (hi - lo):  # held off the bound by its barrier only
-        res.message += plan._lower_bound_valid(lo)
+        res.message += search.lower_bound_note(lo)
     return res
 
 
@@ -178,7 +179,7 @@ def _weighted_batch(problem, weights, gx, gu, *, structure, options):
 
     def one(w):
         p = dict(problem.params, time_weight=w)
-        return plan._solve_and_check(structure, problem.replace(params=p), (gx, gu), options)
+        return programs.solve_and_check(structure, problem.replace(params=p), (gx, gu), options)
 
     return jax.vmap(one)(weights)
 

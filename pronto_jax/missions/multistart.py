@@ -48,7 +48,7 @@ from pronto_jax.core.solution import status_name
 from pronto_jax.core import solver
 from pronto_jax.core.solver import coarsen_guess
 from pronto_jax.vehicles import medusa
-from pronto_jax.missions import build, plan
+from pronto_jax.missions import build, mintime, plan, programs, result, search
 from pronto_jax.missions.spec import Mission, check_number
 
 #: The coarse grid has at least this many steps (the largest factor of N that leaves them).
@@ -350,7 +350,7 @@ def _multistart(problem, gx, gu, stbd, mask, *, structure, options, coarse, poli
     TRACE_COUNT["multistart"] += 1
     from pronto_jax.core.solver import solve
     V = structure.n_vehicles
-    full_check = lambda g: plan._solve_and_check(structure, problem, g, options)  # noqa: E731
+    full_check = lambda g: programs.solve_and_check(structure, problem, g, options)  # noqa: E731
     if coarse == 1:
         sols, resims, mts = _map(full_check, (gx, gu), chunk)
         bits = jax.vmap(lambda x: _class_bits(structure, problem, x, stbd))(sols.x)
@@ -373,7 +373,7 @@ def _multistart(problem, gx, gu, stbd, mask, *, structure, options, coarse, poli
 
     px, pu = jax.vmap(fine)(sub.x, sub.u)
     last = options.replace(first_stage=-1)
-    sols, resims, mts = jax.vmap(lambda x, u: plan._solve_and_check(structure, problem, (x, u), last))(px, pu)
+    sols, resims, mts = jax.vmap(lambda x, u: programs.solve_and_check(structure, problem, (x, u), last))(px, pu)
     pbits = jax.vmap(lambda x: _class_bits(structure, problem, x, stbd))(sols.x)
     return dict(sols=sols, resims=resims, metrics=mts, bits=pbits, energy=jnp.sum(mts["energy_wh"], axis=-1),
                 picks=picks, coarse=dict(status=coarse_sols.status, raw_cost=coarse_sols.raw_cost,
@@ -408,8 +408,6 @@ class _Sweep:
     """
 
     def __init__(self, mission, starts, x0, goals, objective, T=None, T_bounds=None, coarse=None, T0=None):
-        from pronto_jax.missions import mintime
-
         self.mission, self.x0, self.goals, self.objective = mission, x0, goals, objective
         self.decs, all_starts = starts_of(mission, starts, x0=x0, goals=goals, objective=objective, T=T)
         self.starts = [s for s in all_starts if s.kind != "padding"]  # repeats of the default: not solved again
@@ -431,13 +429,13 @@ class _Sweep:
             mask[d.slot] = True
         self.mask = mask
         self.stbd = jnp.asarray(_routes(mission, x0, goals)[4])
-        check = (plan._check_program, (self.problem, None), dict(structure=st))
+        check = (programs.check_program, (self.problem, None), dict(structure=st))
         g0 = self.guesses[0]
         chain = None
         if self.c > 1:
             pc, gc0 = solver.coarse_problem(self.problem, g0, self.c)
-            chain = [(plan._solve_program, (pc, gc0), dict(options=solver.coarse_options(self.options))),
-                     (plan._refine_program, (self.problem, None, g0), dict(options=self.options)), check]
+            chain = [(programs.solve_program, (pc, gc0), dict(options=solver.coarse_options(self.options))),
+                     (programs.refine_program, (self.problem, None, g0), dict(options=self.options)), check]
             if not (coarse or (coarse is None and plan.coarse_ready(chain))):
                 chain, self.c = None, 1  # the full grid until the coarse chain is compiled (as a single plan)
         if chain is not None:
@@ -445,7 +443,7 @@ class _Sweep:
             self.programs = chain
         else:
             self.coarse_problem = self.problem
-            self.programs = [(plan._solve_program, (self.problem, g0), dict(options=self.options)), check]
+            self.programs = [(programs.solve_program, (self.problem, g0), dict(options=self.options)), check]
         self.calls = 0  # PRONTO calls: the sweep over the starts is one, each polish another
         self.t0 = time.perf_counter()
         self.run_s = 0.0
@@ -530,7 +528,7 @@ def _valid(out) -> bool:
 
 def _why(mission, out) -> str:
     sol, _, mt = out
-    return plan._why_invalid(mission, status_name(sol.status), {k: np.asarray(v) for k, v in mt.items()})
+    return result.why_invalid(mission, status_name(sol.status), {k: np.asarray(v) for k, v in mt.items()})
 
 
 def _plan_T(sw, sol) -> float:
@@ -603,7 +601,7 @@ def _sweep_plan(mission: Mission, starts: int, *, x0=None, goals=None, objective
     def result(k):
         sol, resim, mt = polished[k]
         rs = [dataclasses.replace(r, chosen=r.index == solved[k]) for r in recs]
-        res = plan._result(mission, objective, _plan_T(sw, sol), sol, resim, mt, timing=sw.timing(),
+        res = result.mission_result(mission, objective, _plan_T(sw, sol), sol, resim, mt, timing=sw.timing(),
                            candidates=rs, solves=sw.calls, starts=n_starts)
         return res
 
@@ -736,7 +734,7 @@ class _Setup:
         args = (prob, gx, gu, self.stbd, self.mask)
         static = dict(structure=self.structure, options=self.options, coarse=self.coarse, polish=self.polish,
                       chunk=self.chunk)
-        exe, compile_s = plan._compiled(_multistart, args, static)
+        exe, compile_s = programs.compiled(_multistart, args, static)
         t0 = time.perf_counter()
         out = jax.block_until_ready(exe(*args))
         self.clock["compile"] += compile_s
@@ -800,7 +798,7 @@ class _Setup:
         # PRONTO solves behind the plan: every start (coarse grid) and every polish, at every T tried
         n_T = len(extra["searched_T"]) if extra.get("searched_T") is not None else 1
         solves = (len(recs) + int(np.shape(out["picks"])[0])) * n_T
-        return plan._result(self.mission, self.objective, T, *pick,
+        return result.mission_result(self.mission, self.objective, T, *pick,
                             timing=(self.clock["compile"], self.clock["solve"]), candidates=recs, solves=solves,
                             **extra)
 
@@ -912,7 +910,7 @@ def solve_time(mission: Mission, *, starts=None, T_bounds=None, batch: int = 12,
         from pronto_jax.missions.mintime import BOUND_NOTE
         hi = (mission.T_bounds if T_bounds is None else T_bounds)[1]
         if res.T < lo + BOUND_NOTE * (hi - lo):
-            res.message += plan._lower_bound_valid(lo)
+            res.message += search.lower_bound_note(lo)
         return res
     searched = search_time(mission, starts=starts, T_bounds=T_bounds, batch=batch, x0=x0, goals=goals,
                            coarse=coarse, polish=polish)

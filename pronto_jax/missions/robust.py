@@ -57,7 +57,7 @@ import numpy as np
 from pronto_jax.core.options import Options
 from pronto_jax.core.problem import Problem
 from pronto_jax.vehicles import medusa
-from pronto_jax.missions import build, multistart, plan
+from pronto_jax.missions import build, multistart, plan, programs, result
 from pronto_jax.missions.plan import HEADING_TOL_DEG, POSITION_TOL_M
 from pronto_jax.missions.spec import ROBUST_MODES, Mission
 
@@ -66,6 +66,12 @@ NX, NU = build.NX, build.NU
 TOLERANCE_MARGIN = (0.1, 1.0)
 #: The smooth worst's temperature τ, as a fraction of the members' mean cost on the mean-field plan.
 DEFAULT_TEMPERATURE = 0.02
+#: The robust solve's last barrier weight ε (the missions' default ends at 1e-3).  Below it the
+#: augmented problem's Newton steps crawl (regularised Newton steps, Quu indefinite: on
+#: missions/gyre_ensemble.toml 220 iterations at ε = 1e-3 took the cost from 118 to 107.5 without
+#: converging, while ε = 1e-2 converged in about 20), and the larger barrier keeps every member
+#: further inside its constraints, which its continuous flight between grid times needs.
+EPS_END = 1e-2
 
 
 def gain_at(t, p):
@@ -143,6 +149,14 @@ def robust_functions(structure: build.Structure, M: int, mode: str):
         xr, xs = split(Z)
         return jnp.concatenate([g(xr, p), jax.vmap(lambda x: g(x, p))(xs).reshape(-1)])
 
+    try:  # stable names for the executable cache (as build.functions names the mission's)
+        from pronto_jax.runtime import exec_cache
+
+        tag = f"pronto_jax.missions.robust.robust_functions[{exec_cache.describe(structure)},{M},{mode}]"
+        for fn, name in ((F, "f"), (L, "l"), (Mterm, "m"), (C, "c"), (G, "g")):
+            fn.__pronto_key__ = f"{tag}.{name}"
+    except Exception:  # exec_cache.Uncacheable (a user's own current): compiled in every process
+        pass
     return F, L, Mterm, C, G, tuple(hockey) * (M + 1)
 
 
@@ -184,13 +198,21 @@ def robust_problem(mission, members, ref_x, ref_u, gains, *, mode="mean", temper
 
 
 def robust_options(mission, M, mode, **kw):
-    """The mission's solver options for the augmented state (its regulator weights on every copy)."""
+    """The mission's solver options for the augmented state (its regulator weights on every copy),
+    the barrier continuation stopped at ε = :data:`EPS_END` (with as many stages as the mission's
+    schedule takes to get there) unless ``kw`` says otherwise."""
     tun = mission.tuning
     V = mission.n_vehicles
     q = tuple(float(v) for v in tun.Q_r) * (V * (M + 1)) + ((1.0,) * M if mode == "worst" else ())
-    return Options(Q_r=q, R_r=tun.R_r, P_r1=q, eps_start=tun.eps_start, eps_end=tun.eps_end,
-                   delta_start=tun.delta_start, delta_end=tun.delta_end, barrier_stages=tun.barrier_stages,
-                   max_iter=tun.max_iter, **kw)
+    eps_end = max(float(tun.eps_end), EPS_END)
+    ratio = math.log(tun.eps_start / tun.eps_end) / max(tun.barrier_stages - 1, 1)  # log-step per stage
+    stages = max(2, 1 + int(round(math.log(tun.eps_start / eps_end) / ratio))) if ratio > 0 else tun.barrier_stages
+    S = max(tun.barrier_stages - 1, 1)  # δ where the mission's own schedule has it at that stage
+    delta_end = tun.delta_start * (tun.delta_end / tun.delta_start) ** (min(stages - 1, S) / S)
+    opts = dict(Q_r=q, R_r=tun.R_r, P_r1=q, eps_start=tun.eps_start, eps_end=eps_end, delta_start=tun.delta_start,
+                delta_end=delta_end, barrier_stages=stages, max_iter=tun.max_iter)
+    opts.update(kw)
+    return Options(**opts)
 
 
 # -- flights --------------------------------------------------------------------------------------
@@ -339,21 +361,20 @@ def member_energy_wh(problem, x, u):
 
 
 # -- the robust plan -------------------------------------------------------------------------------
-_PROGRAMS: dict = {}
+@functools.partial(jax.jit, static_argnames=("options",))
+def _robust_program(problem, guess, *, options):
+    """The robust solve (one PRONTO loop on the augmented state)."""
+    from pronto_jax.core.solver import solve
+
+    return solve(problem, guess, options=options)
 
 
 def _program(problem, guess, options):
-    """The compiled robust solve for these shapes (kept for the process), and its compile seconds."""
-    from pronto_jax.core.solver import solve
+    """The compiled robust solve for these shapes, from this process, the executable cache on disk
+    (:mod:`pronto_jax.runtime.exec_cache`) or compiled now; ``(executable, seconds spent)``."""
+    from pronto_jax.runtime import exec_cache
 
-    leaves, tree = jax.tree.flatten((problem, guess))
-    key = (tree, tuple((np.shape(a), str(jnp.result_type(a))) for a in leaves), options)
-    if key in _PROGRAMS:
-        return _PROGRAMS[key], 0.0
-    t0 = time.perf_counter()
-    exe = jax.jit(lambda p, g: solve(p, g, options=options)).lower(problem, guess).compile()
-    _PROGRAMS[key] = exe
-    return exe, time.perf_counter() - t0
+    return exec_cache.compiled(_robust_program, (problem, guess), dict(options=options))
 
 
 def _outcome_summary(outs):
@@ -373,7 +394,7 @@ class RobustResult:
     """A robust plan over a forecast ensemble, and the plan made on the ensemble mean beside it.
 
     ``reference``: the robust plan as flown in the ensemble mean (a verified
-    :class:`~pronto_jax.missions.plan.MissionResult`: its states are the plan's reference ``α``,
+    :class:`~pronto_jax.missions.result.MissionResult`: its states are the plan's reference ``α``,
     its inputs ``U``); ``gains (N, m, n)`` the feedback law's gains (the mean-field plan's
     regulator, held in the robust solve); ``mean_field``: the plan made on the ensemble mean;
     ``flights`` / ``outcomes``: ``{"robust": …, "mean_field": …}`` the closed-loop flights of
@@ -483,8 +504,8 @@ def solve_robust(mission: Mission, mode: Optional[str] = None, *, starts: Option
     ref = dataclasses.replace(rs, x=rs.x[:, :n], K=jnp.asarray(K))
     base = build.build_problem(plain)
     structure = build.structure_of(plain)
-    resim, metrics = plan._check(structure, base, ref)
-    reference = plan._result(plain, "energy", float(plain.T), ref, resim, metrics, timing=(compile_s, solve_s))
+    resim, metrics = programs.check(structure, base, ref)
+    reference = result.mission_result(plain, "energy", float(plain.T), ref, resim, metrics, timing=(compile_s, solve_s))
     flights["robust"] = fly(plain, members, np.asarray(rs.x[:, :n]), np.asarray(rs.u), K, samples=samples)
     outcomes["robust"] = member_outcomes(plain, flights["robust"])
     return RobustResult(mission=mission, mode=mode, reference=reference, mean_field=mf, gains=K, solution=rs,

@@ -84,7 +84,7 @@ from pronto_jax.core.solver import solve
 from pronto_jax.core.solution import Status
 from pronto_jax.core.verify import resimulate
 from pronto_jax.vehicles import medusa
-from pronto_jax.missions import build, plan
+from pronto_jax.missions import build, plan, programs, result, search
 from pronto_jax.missions.spec import Mission, check_number, formation_places
 from pronto_jax.missions.waypoints import leg_goals, leg_heading
 
@@ -600,14 +600,14 @@ def formation_error_of(x, leader: int, offsets):
 
 
 def route_metrics(st: RouteStructure, problem: Problem, sol, resim):
-    """:func:`plan.plan_metrics` with the route's end, passages and formation (arrays)."""
+    """:func:`result.plan_metrics` with the route's end, passages and formation (arrays)."""
     V, lead = st.base.n_vehicles, _leader(st)
     p = problem.params
     if st.warp or st.time_free:  # the grid's and the re-simulation's physical times φ(t)
         t_g, t_r = physical_times(sol.t, p, st.n_passages, st), physical_times(resim.t, p, st.n_passages, st)
     else:
         t_g, t_r = sol.t, resim.t
-    m = plan.plan_metrics(st.base, problem, dataclasses.replace(sol, t=t_g), dataclasses.replace(resim, t=t_r))
+    m = result.plan_metrics(st.base, problem, dataclasses.replace(sol, t=t_g), dataclasses.replace(resim, t=t_r))
     if st.warp or st.time_free:  # energy over the physical steps φ(t_{k+1}) − φ(t_k), inputs held on each
         dt = jnp.diff(t_g)
         m["energy_wh"] = jax.vmap(
@@ -661,21 +661,21 @@ def _verify(st, problem, sol):
         problem = free.with_theta(problem, jnp.stack([sol.theta[nm] for nm in free.names(problem)]))
     vp = problem.params["vehicles"]
     lo, hi = jnp.repeat(vp.n_min, NU), jnp.repeat(vp.n_max, NU)
-    resim = resimulate(problem, sol, samples_per_step=plan.RESIM_SAMPLES, input_bounds=(lo, hi),
+    resim = resimulate(problem, sol, samples_per_step=result.RESIM_SAMPLES, input_bounds=(lo, hi),
                        reference="hermite")
     return resim, route_metrics(st, problem, sol, resim)
 
 
 #: Times the batched route program has been traced, for tests (a T search traces it once; a single
-#: route plan's solve is plan's, counted in ``plan.TRACE_COUNT``).
+#: route plan's solve is plan's, counted in ``programs.TRACE_COUNT``).
 TRACE_COUNT = {"batch": 0}
 
 
 @functools.partial(jax.jit, static_argnames=("structure",))
 def _verify_program(problem, sol, *, structure):
     """The verification of a solved route: the second program of a route plan, compiled beside the
-    solve (:func:`pronto_jax.missions.plan.start_single`).  Unlike a plain plan's it keeps XLA's
-    optimisation (``plan.CHECK_CPU_OPTIONS`` made Example 4's 3-vehicle re-simulation run 1.3 s
+    solve (:func:`pronto_jax.missions.programs.start_single`).  Unlike a plain plan's it keeps XLA's
+    optimisation (``programs.CHECK_CPU_OPTIONS`` made Example 4's 3-vehicle re-simulation run 1.3 s
     longer for no shorter wait)."""
     return _verify(structure, problem, sol)
 
@@ -704,7 +704,7 @@ def _result(mission, objective, T, out, timing, **extra):
     extra.setdefault("legs", [])
     if extra.get("searched_T") is not None:  # a route's T search: one solve per T tried
         extra.setdefault("solves", len(extra["searched_T"]))
-    res = plan._result(mission, objective, T, sol, resim, mt, timing=timing, **extra)
+    res = result.mission_result(mission, objective, T, sol, resim, mt, timing=timing, **extra)
     res.t, res.resim_t = np.asarray(mt["t_phys"]), np.asarray(mt["resim_t_phys"])  # physical times
     if mission.waypoints[:-1]:
         res.waypoint_error_m = np.asarray(mt["waypoint_grid"])
@@ -744,7 +744,7 @@ def _run_one(mission, T, objective, *, search, clock, smooth=False, start=None, 
     else:
         opts = build.options(mission, search=search)
     # the solve and the verification, compiled at once in two threads (plan.start_single)
-    out, (compile_s, run_s) = plan._run_single([(plan._solve_program, (prob, g), dict(options=opts)),
+    out, (compile_s, run_s) = programs.run_single([(programs.solve_program, (prob, g), dict(options=opts)),
                                                 (_verify_program, (prob, None), dict(structure=st))])
     clock["compile"] = clock.get("compile", 0.0) + compile_s
     clock["solve"] = clock.get("solve", 0.0) + run_s
@@ -759,7 +759,7 @@ def _run_batch(mission, Ts, objective, *, clock):
     gx, gu = jnp.stack([g[0] for g in gs]), jnp.stack([g[1] for g in gs])
     opts = build.options(mission, search=True)
     args = (stacked, gx, gu)
-    exe, compile_s = plan._compiled(_batch, args, dict(structure=st, options=opts))
+    exe, compile_s = programs.compiled(_batch, args, dict(structure=st, options=opts))
     t0 = time.perf_counter()
     out = exe(*args)
     jax.block_until_ready(out)
@@ -822,7 +822,7 @@ def solve_route_free_time(mission: Mission, *, T_bounds=None) -> plan.MissionRes
     res = _result(mission, "time", T_star, out, (clock["compile"], clock["solve"]), solves=1)
     from pronto_jax.missions.mintime import BOUND_NOTE
     if T_star < lo + BOUND_NOTE * (hi - lo):
-        res.message += plan._lower_bound_valid(lo)
+        res.message += search.lower_bound_note(lo)
     return res
 
 
@@ -878,7 +878,7 @@ def solve_route_time(mission: Mission, *, T_bounds=None, batch: int = plan.DEFAU
         searched.extend(zip(Ts1.tolist(), ok1.tolist()))
         if not ok1.any():
             res = done(float(Ts1[-1]), pick(out1, batch - 1))
-            res.message = plan._no_valid_plan(lo, hi, res.message)
+            res.message = search.no_valid_plan(lo, hi, res.message)
             return res
         i = int(np.argmax(ok1))
         best, T_best = pick(out1, i), float(Ts1[i])
@@ -890,7 +890,7 @@ def solve_route_time(mission: Mission, *, T_bounds=None, batch: int = plan.DEFAU
             if ok2.any():
                 j = int(np.argmax(ok2))
                 best, T_best = pick(out2, j), float(Ts2[j])
-        return done(T_best, best, plan._lower_bound_valid(lo) if i == 0 else "")
+        return done(T_best, best, search.lower_bound_note(lo) if i == 0 else "")
 
     def at(T):
         out = _run_one(mission, T, "time", search=True, clock=clock)

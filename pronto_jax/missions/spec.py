@@ -366,7 +366,7 @@ class Tuning:
     coarse solve did not converge).  Each solve is faster once compiled, for one more program to compile
     and load (BENCHMARKS.md, "Coarse-to-fine plans"), so a plan takes it once that program is
     compiled (``pronto-jax warmup``, ``plan.solve_energy(coarse=True)``) and solves on the full
-    grid from its guess until then (:func:`pronto_jax.missions.plan.single_program`); the
+    grid from its guess until then (:func:`pronto_jax.missions.programs.single_program`); the
     optimum is the full grid's, to the solver's tolerance.  Grids too short for it (N < 160),
     minimum-time searches and multi-starts (which have their own coarse grid) solve on the
     full grid from the start.  cull_distance: in a fleet, a pair of vehicles whose default

@@ -44,8 +44,8 @@ A program saved here is not written to JAX's cache as well (JAX's cache is still
 
 Tracing pauses Python's garbage collector (:func:`collector_paused`), and programs started
 in the background compile up to three at once (a plan's solve and verification, and its coarse
-solve before them once that is compiled somewhere: :func:`pronto_jax.missions.plan.single_program`,
-:func:`ready`; :func:`pronto_jax.missions.plan.prepare_single`), each with its own XLA options
+solve before them once that is compiled somewhere: :func:`pronto_jax.missions.programs.single_program`,
+:func:`ready`; :func:`pronto_jax.missions.programs.prepare_single`), each with its own XLA options
 (``start(options=)``, part of the key).  :func:`when_busy` tells a caller when the interpreter
 starts waiting for XLA, so that other work can wait for that moment.
 """
@@ -414,6 +414,12 @@ def start(fn, args, static, *, background: bool = True, before_trace=None, optio
         return Pending(t0, out_info, future=_pool().submit(work))
     _busy()
     return Pending(t0, out_info, exe=work())
+
+
+def loaded() -> int:
+    """How many programs this process holds (compiled here or loaded from disk)."""
+    with _LOCK:
+        return len(_MEMORY)
 
 
 def ready(fn, args, static, options=None) -> bool:
