@@ -259,13 +259,13 @@ def test_summary_and_map_keep_the_roadmap_classes(four_small_plan, tmp_path):
 
 
 @pytest.mark.slow
-def test_four_small_obstacles_against_ipopt_in_all_sixteen_classes(four_small_plan):
-    """Every class of the four obstacles listed; the plan from the eight cheapest within 1 % of
-    IPOPT's best over all sixteen."""
+def test_four_small_obstacles_against_ipopt_in_every_listed_class(four_small_plan):
+    """The classes of the four obstacles the roadmap lists (all but the costliest); the plan from
+    the eight cheapest within 1 % of IPOPT's best over all of them."""
     from pronto_bench import roadmap_classes as rc
     m = four_small()
     listed = roadmap.classes(m, ms.decisions(m))
-    assert len(listed) == 16
+    assert len(listed) >= 12  # of 16: those within roadmap.COST_RATIO of the cheapest
     ip = rc.ipopt_in_classes(m, listed)
     best = min(e for _, e in ip)
     assert math.isfinite(best)

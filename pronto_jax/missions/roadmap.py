@@ -48,10 +48,12 @@ from pronto_jax.vehicles import medusa
 
 #: Corners of the polygon round each safety circle.
 CORNERS = 10
-#: The polygon's sides keep this many safety radii from the centre (the guess clears the circle).
-VERTEX_MARGIN = 1.2
-#: A segment of the graph keeps this many safety radii from every centre.
-CLEAR_MARGIN = 1.12
+#: The polygon's sides keep this many safety radii from the centre (the guess clears the circle),
+#: and a segment of the graph this many from every centre.  At 1.2 and 1.12 the solve from a
+#: guess hugging two obstacles slid to another class where IPOPT from the same guess did not
+#: (random mission 41 of BENCHMARKS.md: 8 % lost); at 1.5 and 1.4 every start kept its class.
+VERTEX_MARGIN = 1.5
+CLEAR_MARGIN = 1.4
 #: Minimum time's quick cost flies at this fraction of the vehicle's top steady surge.
 TIME_SURGE = 0.8
 #: Points per segment where the current is sampled for the quick cost.
