@@ -205,6 +205,7 @@ class PlanRecord:
     #: (x, u) stacked on ``horizon`` steps of the plan's span: what the next re-plan is warm-started from
     seed: tuple = dataclasses.field(default=None, repr=False)
     #: the regulator (horizon, m, n) on the same steps: the real-time iteration projects the shifted seed with it
+    #: (None unless ``settings.rti``)
     seed_K: object = dataclasses.field(default=None, repr=False)
     #: a real-time iteration (kind "rti"): wall seconds of its preparation and of its feedback
     #: (``seconds`` is their sum); 0 for the other kinds
@@ -601,7 +602,7 @@ class _Loop:
                          current_bias=self.bias.copy(), solution=(jnp.asarray(x), jnp.asarray(u), jnp.asarray(K)),
                          route=multistart.chosen_route(res),
                          seed=tuple(jnp.asarray(a) for a in _onto(x, u, self.s.horizon)),
-                         seed_K=jnp.asarray(_onto_gains(K, self.s.horizon)))
+                         seed_K=jax.device_put(_onto_gains(K, self.s.horizon)) if self.s.rti else None)
         return rec, res
 
     def fresh(self, t, x0, kind):
@@ -714,7 +715,7 @@ class _Loop:
                           iterations=iters, seconds=wall, cpu_seconds=cpu, accepted=bool(ok),
                           known_obstacles=tuple(int(j) for j in np.flatnonzero(known)),
                           current_bias=self.bias.copy(), solution=(xs, us, jnp.asarray(K)), route=route,
-                          seed=(xs, us), seed_K=jnp.asarray(K))
+                          seed=(xs, us), seed_K=jax.device_put(K) if self.s.rti else None)
 
     # -- flying ----------------------------------------------------------------------------
     def fly(self, plan: PlanRecord, y0, t_a, t_b):
