@@ -598,7 +598,7 @@ def _sweep_plan(mission: Mission, starts: int, *, x0=None, goals=None, objective
                                   x=np.asarray(s.x).reshape(-1, V, build.NX).transpose(1, 0, 2), **_road_fields(st)))
     n_starts = len(recs)
 
-    def result(k):
+    def result_of(k):
         sol, resim, mt = polished[k]
         rs = [dataclasses.replace(r, chosen=r.index == solved[k]) for r in recs]
         res = result.mission_result(mission, objective, _plan_T(sw, sol), sol, resim, mt, timing=sw.timing(),
@@ -606,7 +606,7 @@ def _sweep_plan(mission: Mission, starts: int, *, x0=None, goals=None, objective
         return res
 
     if best is not None:
-        res = result(best[0])
+        res = result_of(best[0])
         res.message = f"valid plan (the best of {n_starts} starts: {chosen_route(res)})"
         if notes:
             res.message += "; " + "; ".join(notes)
@@ -614,7 +614,7 @@ def _sweep_plan(mission: Mission, starts: int, *, x0=None, goals=None, objective
     if polished:
         k = min(polished, key=lambda k: float(polished[k][0].raw_cost) if np.isfinite(float(polished[k][0].raw_cost))
                 else np.inf)
-        return None, result(k), notes
+        return None, result_of(k), notes
     return None, None, notes
 
 
