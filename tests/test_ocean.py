@@ -288,3 +288,34 @@ def test_host_land_distance_is_the_jax_spline():
     jx = np.asarray(ocean.land_distance(jnp.asarray(pts[:, 0]), jnp.asarray(pts[:, 1]), field.params()))
     host = np.array([field.distance_to_land(a, b) for a, b in pts])
     np.testing.assert_allclose(host, jx, atol=1e-8)
+
+
+@pytest.mark.parametrize("steady", [False, True])
+def test_cubic_grid_is_interpaxs_spline(steady):
+    """fields.CubicGrid (scipy's knot slopes, a Hermite tensor product per cell) against interpax's
+    Interpolator3D / 2D with method "cubic2" (its own knot slopes and 64 × 64 cell matrix), inside
+    the grid and beyond it (the edge cells' polynomials): values, gradients and Hessians."""
+    import interpax
+    import jax
+
+    rng = np.random.default_rng(3)
+    x = np.cumsum(rng.uniform(5.0, 15.0, 9))
+    y = np.cumsum(rng.uniform(4.0, 12.0, 7))
+    t = np.array([0.0, 100.0]) if steady else np.cumsum(rng.uniform(50.0, 90.0, 6))  # steady: two equal levels
+    f = rng.normal(size=(9, 7, len(t), 2))
+    if steady:
+        f[:, :, 1] = f[:, :, 0]
+    mine = ocean.CubicGrid.fit((x, y, t), f)
+    ref = interpax.Interpolator3D(x, y, t, f, method="cubic2", extrap=True, even_spacing=False)
+    q = np.stack([rng.uniform(x[0] - 8, x[-1] + 8, 64), rng.uniform(y[0] - 8, y[-1] + 8, 64),
+                  rng.uniform(t[0] - 30, t[-1] + 30, 64)], 1)
+    np.testing.assert_allclose(mine(q[:, 0], q[:, 1], q[:, 2]), ref(q[:, 0], q[:, 1], q[:, 2]), rtol=0, atol=1e-12)
+    one = lambda itp: lambda z: itp(z[0:1], z[1:2], z[2:3])[0]  # noqa: E731
+    for z in q[:6]:
+        z = jnp.asarray(z)
+        np.testing.assert_allclose(jax.jacfwd(one(mine))(z), jax.jacfwd(one(ref))(z), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(jax.hessian(one(mine))(z), jax.hessian(one(ref))(z), rtol=0, atol=1e-12)
+    g = rng.normal(size=(9, 7))
+    mine2, ref2 = ocean.CubicGrid.fit((x, y), g), interpax.Interpolator2D(x, y, g, method="cubic2", extrap=True,
+                                                                          even_spacing=False)
+    np.testing.assert_allclose(mine2(q[:, 0], q[:, 1]), ref2(q[:, 0], q[:, 1]), rtol=0, atol=1e-12)

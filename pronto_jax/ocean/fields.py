@@ -2,9 +2,9 @@
 
 A gridded current ``V_c(x, y, t)`` is given on a rectilinear grid ``x (nx,)``, ``y (ny,)``
 (m, local frame: x north, y east) and ``t (nt,)`` (s from the mission's t = 0).  It is
-interpolated in JAX with tensor-product C² cubic splines (interpax ``cubic2``, not-a-knot
-ends, as ``scipy.interpolate.CubicSpline``) in x, y and t, so that PRONTO's exact second
-derivatives exist; beyond the grid the end cubics extend it (a plan that leaves the grid is
+interpolated in JAX with tensor-product C² cubic splines (not-a-knot ends, as
+``scipy.interpolate.CubicSpline``, the spline of interpax's ``cubic2``; :class:`CubicGrid`) in
+x, y and t, so that PRONTO's exact second derivatives exist; beyond the grid the end cubics extend it (a plan that leaves the grid is
 reported not valid, see :mod:`pronto_jax.missions.plan`).  The spline's knot derivatives are
 computed once, on loading; the arrays are data (pytree leaves of the current's params), so
 missions on grids of one shape share a compiled solve.
@@ -37,6 +37,7 @@ the file and the problem in one line.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import os
 from typing import Optional
@@ -70,10 +71,103 @@ class FieldFileError(ValueError):
 # --------------------------------------------------------------------------- pytree
 
 
+# The spline of a gridded field: C² cubic splines (not-a-knot) along each axis, evaluated on each cell
+# as the tensor product of 1-D cubic Hermite bases of the knot values and the spline's knot
+# derivatives (f, fx, fy, ft, fxy, fxt, fyt, fxyt in 3-D).  That is the same tricubic as interpax's
+# Interpolator3D(method="cubic2") (the 64 corner values fix the cell's tricubic), but one small
+# contraction per query instead of a 64 × 64 matrix product: its second derivatives, which every
+# Newton step of a solve takes through the current, compile in half the time (tests/test_ocean.py
+# checks the values and derivatives against interpax's).  Outside the grid: the edge cell's polynomial.
+def _knot_slopes(axis_values, f, axis):
+    """The not-a-knot C² cubic spline's first derivatives at the knots along ``axis`` (scipy)."""
+    from scipy.interpolate import CubicSpline
+
+    return CubicSpline(axis_values, f, axis=axis, bc_type="not-a-knot")(axis_values, 1)
+
+
+def _hermite_tensor(axes, f):
+    """``D (n1, …, nd, 2, …, 2, ...)``: D[..., p1, …, pd, :] the knot values of ∂^p f (each p 0 or 1)."""
+    d = len(axes)
+    out = np.empty(f.shape[:d] + (2,) * d + f.shape[d:])
+    derivs = {(0,) * d: np.asarray(f, dtype=float)}
+    for order in range(1, d + 1):  # ∂ along the last axis of each multi-index from the one before
+        for p in itertools.product((0, 1), repeat=d):
+            if sum(p) != order:
+                continue
+            last = max(i for i in range(d) if p[i])
+            prev = tuple(0 if i == last else p[i] for i in range(d))
+            derivs[p] = _knot_slopes(axes[last], derivs[prev], last)
+    for p, values in derivs.items():
+        out[(slice(None),) * d + p] = values
+    return out
+
+
+def _cell(knots, q):
+    """The cell of each query: ``(index of its lower knot, local coordinate in [0, 1] inside, width)``."""
+    i = jnp.clip(jnp.searchsorted(knots, q, side="right"), 1, knots.shape[0] - 1)
+    lo = knots[i - 1]
+    w = knots[i] - lo
+    return i - 1, (q - lo) / w, w
+
+
+def _hermite_basis(t, w):
+    """``(Nq, 2, 2)``: the cubic Hermite basis on a cell of width w, [corner, derivative order]."""
+    t2 = t * t
+    t3 = t2 * t
+    return jnp.stack([jnp.stack([2 * t3 - 3 * t2 + 1, w * (t3 - 2 * t2 + t)], -1),
+                      jnp.stack([3 * t2 - 2 * t3, w * (t3 - t2)], -1)], -2)
+
+
+@jax.tree_util.register_pytree_node_class
+class CubicGrid:
+    """A C² cubic spline of values on a rectilinear grid (2-D or 3-D), with the call of interpax's
+    interpolators: ``spline(xq, yq[, zq])`` → ``(Nq, ...)``; ``x``, ``y``, ``z`` the axes and ``f``
+    the knot values."""
+
+    def __init__(self, axes, D):
+        self.axes, self.D = tuple(axes), D
+
+    @classmethod
+    def fit(cls, axes, f):
+        """The spline of ``f (n1, …, nd, ...)`` on the axes (NumPy, on the host)."""
+        axes = [np.asarray(a, dtype=float) for a in axes]
+        return cls([jnp.asarray(a) for a in axes], jnp.asarray(_hermite_tensor(axes, np.asarray(f, dtype=float))))
+
+    def tree_flatten(self):
+        return (self.axes, self.D), None
+
+    @classmethod
+    def tree_unflatten(cls, aux, children):
+        return cls(*children)
+
+    x = property(lambda self: self.axes[0])
+    y = property(lambda self: self.axes[1])
+    z = property(lambda self: self.axes[2])
+
+    @property
+    def f(self):
+        d = len(self.axes)
+        return self.D[(slice(None),) * d + (0,) * d]
+
+    def __call__(self, *q):
+        d = len(self.axes)
+        cells = [_cell(a, jnp.asarray(v, dtype=jnp.float64)) for a, v in zip(self.axes, q)]
+        two = jnp.arange(2)
+        index = tuple(c[0].reshape((-1,) + (1,) * d) + two.reshape((1,) + (1,) * k + (2,) + (1,) * (d - k - 1))
+                      for k, c in enumerate(cells))
+        G = self.D[index]  # (Nq, 2 corners per axis, 2 derivative orders per axis, ...)
+        bases = [_hermite_basis(t, w) for _, t, w in cells]
+        letters = "abc"[:d], "pqr"[:d]
+        spec = "n" + letters[0] + letters[1] + "...," + ",".join(f"n{a}{p}" for a, p in zip(*letters)) + "->n..."
+        return jnp.einsum(spec, G, *bases)
+
+
+
+
 @jax.tree_util.register_pytree_node_class
 class GridParams:
-    """The data of a gridded current: ``uv`` (an interpax Interpolator3D of the (x, y, t) grid,
-    values ``(..., 2)`` = (V_cx, V_cy) m/s) and ``sdf`` (an Interpolator2D of the signed
+    """The data of a gridded current: ``uv`` (the :class:`CubicGrid` spline of the (x, y, t) grid,
+    values ``(..., 2)`` = (V_cx, V_cy) m/s) and ``sdf`` (the 2-D spline of the signed
     distance to land in m, or None without land).
 
     ``field`` (the host-side :class:`OceanField`) rides along on the host object but is not a
@@ -222,17 +316,9 @@ class OceanField:
     def params(self) -> GridParams:
         """The JAX data of the field (built once)."""
         if self._params is None:
-            import interpax
-
-            t = self.t
-            uv = np.stack([self.u, self.v], axis=-1)
-            uv_itp = interpax.Interpolator3D(self.x, self.y, t, uv, method="cubic2", extrap=True,
-                                             even_spacing=False)
-            sdf_itp = None
-            if self.sdf is not None:
-                sdf_itp = interpax.Interpolator2D(self.x, self.y, self.sdf, method="cubic2", extrap=True,
-                                                  even_spacing=False)
-            self._params = GridParams(uv_itp, sdf_itp, self)
+            uv = CubicGrid.fit((self.x, self.y, self.t), np.stack([self.u, self.v], axis=-1))
+            sdf = None if self.sdf is None else CubicGrid.fit((self.x, self.y), self.sdf)
+            self._params = GridParams(uv, sdf, self)
         return self._params
 
     def current(self):
