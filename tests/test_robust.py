@@ -171,9 +171,11 @@ def test_gradient_of_the_members_mean_energy_matches_central_differences():
         p["obstacles"] = p["obstacles"].at[0, 1].set(c)
         return replace_data(prob, params=p)
 
+    warm = opts.replace(first_stage=-1)  # every re-solve at the optimum's own barrier (ε, δ), from it
+
     def mean_energy(c):
         pr = with_centre(c)
-        s = solve_differentiable(pr, sol, options=opts)
+        s = solve_differentiable(pr, sol, options=warm)
         return jnp.mean(robust.member_energy_wh(pr, s.x, s.u))
 
     c0 = prob.params["obstacles"][0, 1]
@@ -182,7 +184,7 @@ def test_gradient_of_the_members_mean_energy_matches_central_differences():
     vals = []
     for c in (c0 + h, c0 - h):
         pr = with_centre(c)
-        s = pj.solve(pr, sol, options=opts)
+        s = pj.solve(pr, sol, options=warm)
         assert s.status_name == "converged"
         vals.append(float(jnp.mean(robust.member_energy_wh(pr, s.x, s.u))))
     fd = (vals[0] - vals[1]) / (2 * h)

@@ -32,8 +32,9 @@ maximum), the J_i carried as the extra states e_i.  Both add the terminal cost o
 reference α (the plan ends at the goal in the mean current too).  Constraints: the mission's
 (propeller limits on each member's own commanded input, obstacles, land, separation) for the
 reference and every member, and every member's final pose within the goal tolerance (terminal
-constraints, ``POSITION_TOL_M − 0.1`` m and ``HEADING_TOL_DEG − 1``°, a margin for the
-continuous flight).
+constraints, :data:`TOLERANCE_MARGIN` inside the tolerances, and each member's commanded propeller
+speeds :data:`RPS_MARGIN` inside their limits: margins for the continuous flight between grid
+times).  The solve stops at a decrement of :data:`TOL` relative (see there); the flights decide.
 
 The gains ``K`` are the regulator of the plan made on the ensemble mean (the law that plan is
 flown with, :class:`~pronto_jax.core.solution.Solution`'s ``K``), linear in t between grid
@@ -63,7 +64,18 @@ from pronto_jax.missions.spec import ROBUST_MODES, Mission
 
 NX, NU = build.NX, build.NU
 #: Metres and degrees inside the goal tolerance that the members' terminal constraints keep.
-TOLERANCE_MARGIN = (0.1, 1.0)
+TOLERANCE_MARGIN = (0.15, 3.0)
+#: rps inside the propeller limits that every member's commanded input keeps in the robust plan (at
+#: the grid times; the continuous law between them overshoots by up to about 1 rps on
+#: missions/gyre_ensemble.toml).
+RPS_MARGIN = 1.0
+#: The robust solve's tolerance on the Newton decrement, relative to max(1, |J|): the one the
+#: missions use for their intermediate barrier stages (``Options.stage_tol``).  Below it the
+#: augmented problem's steps crawl: regularised Newton steps (the Quu of the augmented sweep are
+#: indefinite) that take on missions/gyre_ensemble.toml 70 more iterations for 2 % of the cost
+#: without reaching the missions' 1e-9.  The flights in the members, not the decrement, decide
+#: whether the plan is valid.
+TOL = 1e-4
 #: The smooth worst's temperature τ, as a fraction of the members' mean cost on the mean-field plan.
 DEFAULT_TEMPERATURE = 0.02
 #: The robust solve's last barrier weight ε (the missions' default ends at 1e-3).  Below it the
@@ -142,7 +154,8 @@ def robust_functions(structure: build.Structure, M: int, mode: str):
     def C(Z, U, t, p):
         xr, xs = split(Z)
         Us = inputs(xr, xs, U, t, p)
-        cm = jax.vmap(lambda x, u, cur: c(x, u, t, with_current(p, cur)))(xs, Us, p["members"])
+        pc = dict(p, vehicles=p["member_vehicles"])  # the propeller limits less RPS_MARGIN
+        cm = jax.vmap(lambda x, u, cur: c(x, u, t, with_current(pc, cur)))(xs, Us, p["members"])
         return jnp.concatenate([c(xr, U, t, p), cm.reshape(-1)])
 
     def G(Z, p):
@@ -182,6 +195,8 @@ def robust_problem(mission, members, ref_x, ref_u, gains, *, mode="mean", temper
     K = jnp.asarray(gains)
     p["gain"] = jnp.concatenate([K, K[-1:]], axis=0)
     p["gain_h"] = jnp.asarray(float(mission.T) / mission.N)
+    vp = p["vehicles"]
+    p["member_vehicles"] = dataclasses.replace(vp, n_min=vp.n_min + RPS_MARGIN, n_max=vp.n_max - RPS_MARGIN)
     p["tol_pos"] = jnp.asarray(POSITION_TOL_M - tol_margin[0])
     p["tol_head"] = jnp.asarray(math.radians(HEADING_TOL_DEG - tol_margin[1]))
     if mode == "worst":
@@ -210,7 +225,7 @@ def robust_options(mission, M, mode, **kw):
     S = max(tun.barrier_stages - 1, 1)  # δ where the mission's own schedule has it at that stage
     delta_end = tun.delta_start * (tun.delta_end / tun.delta_start) ** (min(stages - 1, S) / S)
     opts = dict(Q_r=q, R_r=tun.R_r, P_r1=q, eps_start=tun.eps_start, eps_end=eps_end, delta_start=tun.delta_start,
-                delta_end=delta_end, barrier_stages=stages, max_iter=tun.max_iter)
+                delta_end=delta_end, barrier_stages=stages, max_iter=tun.max_iter, tol=max(TOL, 1e-9))
     opts.update(kw)
     return Options(**opts)
 
