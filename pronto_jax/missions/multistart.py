@@ -230,7 +230,7 @@ def starts_of(mission: Mission, starts: int, *, x0=None, goals=None, objective=N
     cost for ``objective`` at ``T``, default the mission's; no padding: fewer where it finds
     fewer), the rest ranked out before any solve."""
     decs = decisions(mission, x0=x0, goals=goals)
-    if starts > 1 and 2 ** len(decs) > starts:  # imported only where it may be wanted
+    if starts > 1 and (2 ** len(decs) > starts or {d.kind for d in decs} == {"obstacle", "pair"}):  # only where wanted
         from pronto_jax.missions import roadmap
         road = roadmap.classes(mission, decs, x0=x0, goals=goals, objective=objective, T=T, k=starts) \
             if roadmap.wanted(mission, decs, starts) else []

@@ -437,10 +437,16 @@ def applies(mission) -> bool:
 
 
 def wanted(mission, decs, starts: int) -> bool:
-    """Whether a multi-start of ``starts`` (more than one) takes its starts from the roadmap: the
-    decisions make more classes than there are starts (2^decisions > starts), and :func:`applies`.
-    Otherwise every class has a start of the multi-start's own (:func:`.multistart.starts_of`)."""
-    return starts > 1 and bool(decs) and 2 ** len(decs) > starts and applies(mission)
+    """Whether a multi-start of ``starts`` (more than one) takes its starts from the roadmap
+    (:func:`applies`): where the decisions make more classes than there are starts
+    (2^decisions > starts), or where vehicles that meet have obstacles to pass too (the
+    multi-start's own bumps for giving way carried paths through obstacles; random mission 52
+    of BENCHMARKS.md lost 7.5 % with them).  Otherwise every class has a start of the
+    multi-start's own (:func:`.multistart.starts_of`)."""
+    if starts < 2 or not decs or not applies(mission):
+        return False
+    kinds = {d.kind for d in decs}
+    return 2 ** len(decs) > starts or kinds == {"obstacle", "pair"}
 
 
 def classes(mission, decs, *, x0=None, goals=None, objective=None, T=None, k: Optional[int] = None) -> list:
