@@ -664,7 +664,8 @@ class _Loop:
                 jnp.asarray(self.rti_mu))
         exe, cw, cc = self._exe(_rti_prepare_program, args, dict(options=self.opts_fresh, stage=self.s.rti_stage))
         if cw:  # compiled now: its first run (XLA's one-time set-up of the program) counted with the compile
-            cw, cc = cw + self._first_run(exe, args), cc
+            w, c = self._first_run(exe, args)
+            cw, cc = cw + w, cc + c
         prep = jax.block_until_ready(exe(*args))
         self._rti_problem = prob  # its data, for the feedback (which changes x0 and the current only)
         wall, cpu = time.perf_counter() - w0 - cw, time.process_time() - c0 - cc
@@ -676,11 +677,13 @@ class _Loop:
         return prep, wall, cpu
 
     def _first_run(self, exe, args):
-        w0 = time.perf_counter()
+        """Run a program compiled just now once (XLA's one-time set-up of it), counted with its
+        compile and not with the re-plan; ``(wall s, CPU s)``."""
+        w0, c0 = time.perf_counter(), time.process_time()
         jax.block_until_ready(exe(*args))
         w = time.perf_counter() - w0
         self.compile_seconds += w
-        return w
+        return w, time.process_time() - c0
 
     def rti_feedback(self, t, x0, prepared):
         """The real-time iteration's feedback from the measured ``x0`` at ``t`` with the current
@@ -695,7 +698,8 @@ class _Loop:
         exe, cw, cc = self._exe(_rti_feedback_program, (prob, prep), dict(options=self.opts_fresh,
                                                                         stage=self.s.rti_stage))
         if cw:
-            cw = cw + self._first_run(exe, (prob, prep))
+            w, c = self._first_run(exe, (prob, prep))
+            cw, cc = cw + w, cc + c
         step = exe(prob, prep)
         rec = self._record("rti", t, self.known(t), _Step(step.x, step.u, step.K, step.status, 1), (w0 + cw, c0 + cc))
         rec.prepare_seconds, rec.feedback_seconds = prep_wall, rec.seconds
