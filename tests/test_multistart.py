@@ -71,9 +71,11 @@ def test_candidates_distinct_classes_first():
     # one decision flipped before two
     assert sum(a != b for a, b in zip(classes[1], classes[0])) == 1
     assert sum(a != b for a, b in zip(classes[3], classes[0])) == 2
-    _, three = ms.starts_of(m, 3)  # four classes, three starts: the roadmap's three cheapest (issue 33)
-    assert [s.kind for s in three] == ["roadmap"] * 3 and [s.rank for s in three] == [1, 2, 3]
-    assert len({s.sides for s in three}) == 3 and {s.sides for s in three} < set(classes)
+    # four classes, three starts: the roadmap's cheapest (issue 33; the two below obstacle 2, in the
+    # adverse current, cost over roadmap.COST_RATIO times the cheapest and are ranked out)
+    _, three = ms.starts_of(m, 3)
+    assert [s.kind for s in three] == ["roadmap"] * len(three) and [s.rank for s in three] == [1, 2]
+    assert len({s.sides for s in three}) == 2 and {s.sides for s in three} < set(classes)
     _, one = ms.starts_of(m, 1)
     assert [s.kind for s in one] == ["default"]
     # a far obstacle (outside the corridor) is no decision
