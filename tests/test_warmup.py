@@ -113,11 +113,11 @@ def test_a_plan_takes_the_coarse_start_once_its_coarse_solve_is_compiled(tmp_pat
     exec_cache.clear_memory()
     ex1 = examples.example1("energy", T=33.0)
     names = lambda chain: [fn.__name__ for fn, _, _ in chain]  # noqa: E731
-    assert names(plan.single_program(ex1, 33.0)) == ["_solve_program", "_check_program"]
+    assert names(plan.single_program(ex1, 33.0)) == ["solve_program", "check_program"]
     full = plan.single_program(ex1, 33.0, coarse=True)
-    assert names(full) == ["_solve_program", "_refine_program", "_check_program"]
+    assert names(full) == ["solve_program", "refine_program", "check_program"]
     assert full[0][1][0].N == 100 and not plan.coarse_ready(full)
-    assert names(plan.single_program(ex1, 33.0, coarse=False)) == ["_solve_program", "_check_program"]
+    assert names(plan.single_program(ex1, 33.0, coarse=False)) == ["solve_program", "check_program"]
     # the warm-up's program for this shape is that chain, and its coarse solve is what is checked
     warm = warmup.programs(vehicles=[1], obstacles=[0], N=500, currents=["shear_tanh"], objectives=["energy"])[0]
     assert _key(warm) == _chain_key(full)
@@ -125,7 +125,7 @@ def test_a_plan_takes_the_coarse_start_once_its_coarse_solve_is_compiled(tmp_pat
     (tmp_path / (exec_cache.key_of(fn, args, static, programs.program_options(full, 0)) + ".exe")).write_bytes(b"")
     assert plan.coarse_ready(full)
     assert _chain_key(plan.single_program(ex1, 33.0)) == _chain_key(full)
-    assert names(plan.single_program(ex1, 33.0, coarse=False)) == ["_solve_program", "_check_program"]
+    assert names(plan.single_program(ex1, 33.0, coarse=False)) == ["solve_program", "check_program"]
     # a grid too short for a coarse start, or a search's step, solves on the full grid anyway
     assert len(plan.single_program(examples.example1("energy", N=100), 33.0, coarse=True)) == 2
     # in this process: the memory of compiled programs counts as well

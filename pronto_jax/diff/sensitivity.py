@@ -438,11 +438,15 @@ def _unwrap(tree):
 def _solve_rev_fwd(st, problem, guess):
     problem, guess = _unwrap((problem, guess))
     sol = solve(problem, guess, options=st.options)
-    return sol, (problem, guess, sol.x, sol.u, sol.eps, sol.delta, sol.status)
+    theta = _theta_vec(problem, sol.theta) if problem.free is not None else None
+    return sol, (problem, sol.x, sol.u, theta, sol.eps, sol.delta, sol.status)
 
 
 def _solve_rev_bwd(st, res, sbar):
-    problem, guess, x, u, eps, delta, status = res
+    """The cotangents of the problem's data; free parameters θ (``theta`` not None): their mode."""
+    problem, x, u, theta, eps, delta, status = res
+    if theta is not None:
+        return _free_rev_bwd(st, res, sbar)
     n, m = x.shape[-1], u.shape[-1]
     Qr, Rr, Pr1 = _weights(st.options, n, m)
     g = _vjp_core(problem, x, u, eps, delta, status, _cot(sbar.x), _cot(sbar.u), _cot(sbar.cost),
@@ -465,6 +469,8 @@ def _solve_fwd_jvp(st, primals, tangents):
     problem, guess = primals
     dproblem, _ = tangents
     sol = solve(problem, guess, options=st.options)
+    if problem.free is not None:  # free parameters θ: their mode
+        return sol, _free_tangents(st, problem, dproblem, sol)
     n, m = sol.x.shape[-1], sol.u.shape[-1]
     Qr, Rr, Pr1 = _weights(st.options, n, m)
     dfl = _tangent_floats(problem, dproblem)
@@ -538,7 +544,7 @@ def solve_differentiable(problem: Problem, guess=None, *, options: Optional[Opti
     if isinstance(problem, Problem) and problem.free is not None:  # θ among the decision variables
         if mode not in ("reverse", "forward"):
             raise ValueError(f"mode: expected 'reverse' or 'forward', got {mode!r}")
-        return (_free_solve_rev if mode == "reverse" else _free_solve_fwd)(st, problem, guess)
+        return (_solve_rev if mode == "reverse" else _solve_fwd)(st, problem, guess)
     if mode == "reverse":
         return _solve_rev(st, problem, guess)
     if mode == "forward":
@@ -685,18 +691,7 @@ def _free_solution_jvp(problem, solution, dproblem, *, options=None, strict=True
     return dict(theta=free.as_dict(problem, dth), x=dx, u=du, cost=dc, raw_cost=draw, t=dt)
 
 
-# -- the custom rules -------------------------------------------------------------------------
-@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
-def _free_solve_rev(st, problem, guess):
-    return solve(problem, guess, options=st.options)
-
-
-def _free_rev_fwd(st, problem, guess):
-    problem, guess = _unwrap((problem, guess))
-    sol = solve(problem, guess, options=st.options)
-    return sol, (problem, sol.x, sol.u, _theta_vec(problem, sol.theta), sol.eps, sol.delta, sol.status)
-
-
+# -- the free mode of the custom rules (:func:`_solve_rev_bwd`, :func:`_solve_fwd_jvp`) ----------
 def _free_rev_bwd(st, res, sbar):
     problem, x, u, theta, eps, delta, status = res
     thbar = None
@@ -710,25 +705,13 @@ def _free_rev_bwd(st, res, sbar):
     return _problem_cotangent(problem, g), None
 
 
-_free_solve_rev.defvjp(_free_rev_fwd, _free_rev_bwd, symbolic_zeros=True)
-
-
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
-def _free_solve_fwd(st, problem, guess):
-    return solve(problem, guess, options=st.options)
-
-
-@_free_solve_fwd.defjvp
-def _free_fwd_jvp(st, primals, tangents):
-    problem, guess = primals
-    dproblem, _ = tangents
-    sol = solve(problem, guess, options=st.options)
+def _free_tangents(st, problem, dproblem, sol):
+    """The tangent of a free problem's solution along ``dproblem`` (``K``'s is NaN)."""
     dfl = _tangent_floats(problem, dproblem)
     th = _theta_vec(problem, sol.theta)
     dx, du, dth, dc, draw, dt = _free_jvp_core(problem, sol.x, sol.u, th, sol.eps, sol.delta, sol.status, dfl,
                                           _free_w(st, sol), integrator=st.integrator, hockey=st.hockey, strict=st.strict)
     tan = jax.tree.map(_zero_cotangent, sol)
     nanK = jnp.full(sol.K.shape, jnp.nan)
-    tan = _replace_solution(tan, x=dx, u=du, cost=dc, raw_cost=draw, t=dt, K=nanK,
-                            theta=free.as_dict(problem, dth))
-    return sol, tan
+    return _replace_solution(tan, x=dx, u=du, cost=dc, raw_cost=draw, t=dt, K=nanK,
+                             theta=free.as_dict(problem, dth))
