@@ -175,19 +175,26 @@ def descent_direction(A, B, W, WN, hlx, hlu, mx, hQr, hRr, Pr1, Wl=None, mu=1e-2
 
     def solve_lq(attempt):
         # one LQ solver in the compiled program, its weights picked by the attempt
-        kind, shift = tier(attempt, mu)
-        Wt = jnp.where(kind == DirectionKind.NEWTON, W,
-                       jnp.where(kind == DirectionKind.REGULARIZED, W + shift * first,
-                                 jnp.where(kind == DirectionKind.GAUSS_NEWTON, Wl + first, first)))
-        WNt = jnp.where(kind == DirectionKind.NEWTON, WN,
-                        jnp.where(kind == DirectionKind.REGULARIZED, WN + shift * Pr1,
-                                  jnp.where(kind == DirectionKind.GAUSS_NEWTON, WN + Pr1, Pr1)))
+        Wt, WNt = tier_weights(*tier(attempt, mu), W, WN, Wl, first, Pr1)
         return lq_direction(A, B, Wt[:, :n, :n], Wt[:, :n, n:], Wt[:, n:, n:], hlx, hlu, mx, WNt)
 
     N, m = A.shape[0], B.shape[-1]
     none = Direction(jnp.zeros((N + 1, n), W.dtype), jnp.zeros((N, m), W.dtype), jnp.zeros((), W.dtype),
                      jnp.array(False))
     return first_usable(solve_lq, mu, none)
+
+
+def tier_weights(kind, shift, W, WN, Wl, first, Pr1):
+    """The stage and terminal weights ``(W_t, WN_t)`` of a descent tier (:func:`tier`): Newton's
+    ``W``, ``WN``; shifted by ``shift·first``, ``shift·P_r1``; Gauss-Newton's ``Wl + first``,
+    ``WN + P_r1``; first order's ``first = diag(h Q_r, h R_r)``, ``P_r1``."""
+    Wt = jnp.where(kind == DirectionKind.NEWTON, W,
+                   jnp.where(kind == DirectionKind.REGULARIZED, W + shift * first,
+                             jnp.where(kind == DirectionKind.GAUSS_NEWTON, Wl + first, first)))
+    WNt = jnp.where(kind == DirectionKind.NEWTON, WN,
+                    jnp.where(kind == DirectionKind.REGULARIZED, WN + shift * Pr1,
+                              jnp.where(kind == DirectionKind.GAUSS_NEWTON, WN + Pr1, Pr1)))
+    return Wt, WNt
 
 
 def tier(attempt, mu):

@@ -44,7 +44,7 @@ import jax
 import jax.numpy as jnp
 
 from pronto_jax.core import derivatives, solver
-from pronto_jax.core.descent import DirectionKind, first_usable, lq_backward, tier
+from pronto_jax.core.descent import DirectionKind, first_usable, lq_backward, tier, tier_weights
 from pronto_jax.core.linalg import cho_solve, cholesky, mm, mv, sym, tmm, tmv
 from pronto_jax.core.options import Options
 from pronto_jax.core.problem import Problem
@@ -110,17 +110,8 @@ def _newton_lq(A, B, W, WN, Wl, hlx, hlu, mx, hQr, hRr, Pr1, mu):
     n = A.shape[-1]
     first = jnp.zeros_like(W).at[:, :n, :n].set(hQr).at[:, n:, n:].set(hRr)
 
-    def weights(kind, shift):
-        Wt = jnp.where(kind == DirectionKind.NEWTON, W,
-                       jnp.where(kind == DirectionKind.REGULARIZED, W + shift * first,
-                                 jnp.where(kind == DirectionKind.GAUSS_NEWTON, Wl + first, first)))
-        WNt = jnp.where(kind == DirectionKind.NEWTON, WN,
-                        jnp.where(kind == DirectionKind.REGULARIZED, WN + shift * Pr1,
-                                  jnp.where(kind == DirectionKind.GAUSS_NEWTON, WN + Pr1, Pr1)))
-        return Wt, WNt
-
     def solve_lq(attempt):
-        Wt, WNt = weights(*tier(attempt, mu))
+        Wt, WNt = tier_weights(*tier(attempt, mu), W, WN, Wl, first, Pr1)
         b = lq_backward(A, B, Wt[:, :n, :n], Wt[:, :n, n:], Wt[:, n:, n:], hlx, hlu, mx, WNt, costate=True)
 
         def fwd(z, inp):  # the step from z_0 = 0, for its slope
@@ -136,7 +127,7 @@ def _newton_lq(A, B, W, WN, Wl, hlx, hlu, mx, hQr, hRr, Pr1, mu):
     none = _LQ(jnp.zeros((N, m, n), W.dtype), jnp.zeros((N, m), W.dtype), jnp.zeros((N, n, n), W.dtype),
                jnp.zeros((), W.dtype), jnp.array(False))
     lq, kind, shift = first_usable(solve_lq, mu, none)
-    Wt, _ = weights(kind, shift)
+    Wt, _ = tier_weights(kind, shift, W, WN, Wl, first, Pr1)
 
     def gain(B_k, P_k, R_k):
         return cho_solve(cholesky(sym(R_k + tmm(B_k, mm(P_k, B_k)))), B_k.T)
