@@ -66,9 +66,9 @@ NX, NU = build.NX, build.NU
 #: Metres and degrees inside the goal tolerance that the members' terminal constraints keep.
 TOLERANCE_MARGIN = (0.15, 3.0)
 #: rps inside the propeller limits that every member's commanded input keeps in the robust plan (at
-#: the grid times; the continuous law between them overshoots by up to about 1 rps on
+#: the grid times; the continuous law between them overshoots by up to about 1.7 rps on
 #: missions/gyre_ensemble.toml).
-RPS_MARGIN = 1.0
+RPS_MARGIN = 2.0
 #: The robust solve's tolerance on the Newton decrement, relative to max(1, |J|): the one the
 #: missions use for their intermediate barrier stages (``Options.stage_tol``).  Below it the
 #: augmented problem's steps crawl: regularised Newton steps (the Quu of the augmented sweep are
@@ -84,6 +84,9 @@ DEFAULT_TEMPERATURE = 0.02
 #: converging, while ε = 1e-2 converged in about 20), and the larger barrier keeps every member
 #: further inside its constraints, which its continuous flight between grid times needs.
 EPS_END = 1e-2
+#: The barrier stage the robust solve starts at (the first: from the second, ε = 0.1, the plan of
+#: missions/gyre_ensemble.toml took the same way round and did not converge in 150 iterations).
+FIRST_STAGE = 0
 
 
 def gain_at(t, p):
@@ -225,7 +228,8 @@ def robust_options(mission, M, mode, **kw):
     S = max(tun.barrier_stages - 1, 1)  # δ where the mission's own schedule has it at that stage
     delta_end = tun.delta_start * (tun.delta_end / tun.delta_start) ** (min(stages - 1, S) / S)
     opts = dict(Q_r=q, R_r=tun.R_r, P_r1=q, eps_start=tun.eps_start, eps_end=eps_end, delta_start=tun.delta_start,
-                delta_end=delta_end, barrier_stages=stages, max_iter=tun.max_iter, tol=max(TOL, 1e-9))
+                delta_end=delta_end, barrier_stages=stages, max_iter=tun.max_iter, tol=max(TOL, 1e-9),
+                first_stage=min(FIRST_STAGE, stages - 1))
     opts.update(kw)
     return Options(**opts)
 
