@@ -1,7 +1,7 @@
 """Compile the common mission programs ahead of time (``pronto-jax warmup``).
 
-A mission's first solve in a fresh process compiles its program: 10-20 s on a 2-core CPU,
-against 0.1-0.3 s of solving.  The compiled program is kept on disk
+A mission's first solve in a fresh process compiles its program, which takes far longer than
+solving it (BENCHMARKS.md, time to plan).  The compiled program is kept on disk
 (:mod:`pronto_jax.runtime.exec_cache`, inside ``PRONTO_JAX_CACHE``), so only the first mission of
 each *shape* pays.  The shape is the number of vehicles, the obstacle bucket (0, 1, 4,
 8, 16, 32: :func:`pronto_jax.missions.build.obstacle_bucket`), whether vehicles keep apart,

@@ -826,10 +826,10 @@ def starts_mode(mode: str = "auto") -> str:
     the single plan's compiled programs, :class:`_Sweep`) or ``"vmap"`` (one batched program,
     :func:`_multistart`).  ``"auto"``: ``"loop"`` on a CPU, ``"vmap"`` on an accelerator.
 
-    On the 2-core CPU a ``vmap`` of the sequential sweeps buys no parallel speed-up (the batch
-    does the arithmetic of every member), and its program compiled 2.7 times as long as one solve
-    (40 s against 15 s for a two-obstacle mission); the loop compiles nothing a single plan of the
-    mission's shape does not (BENCHMARKS.md, time to plan).  On a GPU the members run in parallel.
+    On a CPU a ``vmap`` of the sequential sweeps buys no parallel speed-up (the batch does the
+    arithmetic of every member), and its program compiles several times as long as one solve;
+    the loop compiles nothing a single plan of the mission's shape does not (BENCHMARKS.md,
+    time to plan).  On a GPU the members run in parallel.
     """
     if mode not in STARTS_MODES:
         raise ValueError(f"mode: expected one of {', '.join(map(repr, STARTS_MODES))}, got {mode!r}")

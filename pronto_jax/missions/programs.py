@@ -116,9 +116,8 @@ def single_program(mission: Mission, T: float, *, x0=None, goals=None, guess=Non
     compiles these programs); ``False``: never, the full grid from the guess; ``None`` (the
     default): once its programs are compiled, in this process or on disk
     (:func:`coarse_ready`), and the full grid from the guess until then.  The coarse start
-    makes Example 1's warm solve faster (0.11 against 0.30 s on the 2-core benchmark machine)
-    but costs a third program to compile, the coarse solve (a cold start to the plot of 10.3-11.2 s
-    against 7.0-7.8 s there): the first plan of a mission's shape in a fresh process,
+    makes a warm solve faster but costs a third program to compile, the coarse solve
+    (BENCHMARKS.md, coarse-to-fine plans): the first plan of a mission's shape in a fresh process,
     with an empty cache, is not kept waiting for a program that only its later solves gain from.
     Both starts reach the full grid's optimum to the solver's tolerance (``Options.tol``:
     Example 1's energy to 2e-7), not to the last digit.
@@ -150,10 +149,9 @@ def coarse_ready(programs) -> bool:
 
 
 #: XLA options of the verification on the CPU: no LLVM optimisation.  It runs once per plan,
-#: its compile once per shape: at level 0 its compile takes 30-50 % less CPU and its run about
-#: 4 ms more (Example 1 on the 2-core benchmark machine: 3.3 -> 1.5-2.3 s of compile CPU, 13 ->
-#: 17 ms of run).  The solves keep XLA's default (at level 0 they compile in half the time but
-#: run 2.7 times slower).
+#: its compile once per shape: at level 0 its compile takes a third to a half less CPU and its
+#: run a few milliseconds more (BENCHMARKS.md, start-up).  The solves keep XLA's default (at
+#: level 0 they compile in half the time but run several times slower).
 CHECK_CPU_OPTIONS = {"xla_backend_optimization_level": 0}
 
 
@@ -164,7 +162,7 @@ def program_options(programs, i: int) -> dict:
     verification), which finishes compiling last, alone: its LLVM code generation split
     across the cores (:func:`codegen_parts`; the programs compiled beside it generate theirs
     in one piece, :func:`pronto_jax.runtime.exec_cache.start`), so that the last stretch of the
-    compile does not leave a core idle (1-1.7 s of one core on the 2-core benchmark machine).
+    compile does not leave a core idle.
     """
     if jax.default_backend() != "cpu":
         return {}

@@ -25,8 +25,7 @@ def search_strategy(strategy: str = "auto") -> str:
     ``"auto"`` is ``"bisect"`` when JAX runs on the CPU and ``"batch"`` on an
     accelerator.  On a CPU a ``vmap``-ed batch costs the sum of its members (the
     arithmetic of every member is done, and the batch runs as long as its slowest
-    member): the Example 1 search took 13.5 s as two batches of 12 and 4 s as a
-    bisection to the same resolution on the 2-core benchmark machine
+    member): a bisection to the same resolution is about three times faster there
     (``pronto-bench``, case ``example1-time``).  On a GPU the members run in parallel.
     """
     if strategy not in SEARCH_STRATEGIES:

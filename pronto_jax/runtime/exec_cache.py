@@ -280,8 +280,8 @@ def _compile_options(background: bool, options=None) -> dict:
     """XLA options for a program compiled here: the caller's ``options`` and, in the
     background (a plan's programs compile at once, in threads), on the CPU, LLVM's code
     generation in one piece (``xla_cpu_parallel_codegen_split_count = 1``) instead of split
-    across threads, which are busy with the other programs: 3 % less compile CPU and a cold
-    start 0.2-0.3 s shorter on the 2-core benchmark machine, the same code."""
+    across threads, which are busy with the other programs: less compile CPU and a shorter cold
+    start, the same code (BENCHMARKS.md, start-up)."""
     out = dict(options or {})
     if background and jax.default_backend() == "cpu":
         out.setdefault("xla_cpu_parallel_codegen_split_count", 1)
@@ -327,9 +327,8 @@ def collector_paused():
 
     Tracing a solve allocates a few hundred thousand short-lived objects, and each
     generation-2 collection they set off walks every object of the process (JAX, SciPy,
-    matplotlib): before the pause, collections took 1.0 s of a cold start's 8.1 s of
-    main-thread CPU on the benchmark machine.  Imports are the same (matplotlib's, in a
-    thread, set off 0.3-0.4 s of collections).  What the block leaves is collected when the
+    matplotlib): without the pause, collections took an eighth of a cold start's main-thread
+    CPU (BENCHMARKS.md, start-up).  Imports are the same (matplotlib's, in a thread).  What the block leaves is collected when the
     collector runs again.  Pauses may nest and overlap across threads: the collector is back
     in its earlier state when the last one ends.
     """
