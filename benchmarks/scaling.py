@@ -84,6 +84,7 @@ def scaling_vehicles(Vs, *, N, repeats, cache, ipopt=True) -> list:
             a = _pronto_row(pa)
             row.update(all_pairs_constraints=int(pe.check_shapes(pe.n_inputs)),
                        all_pairs_setup_s=a["pronto_setup_s"], all_pairs_warm_median_s=a["pronto_warm_median_s"],
+                       all_pairs_warm_cpu_s=a["pronto_warm_cpu_s"],
                        all_pairs_iterations=a["pronto_iterations"],
                        all_pairs_per_iteration_s=a["pronto_per_iteration_s"],
                        all_pairs_rel_cost_diff=relative_diff(pr.cost, pa.cost),
