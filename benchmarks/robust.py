@@ -78,13 +78,14 @@ def measure(*, repeats: int = 3, log=print, mission_path: str = MISSION) -> dict
 
 
 def target(r) -> dict:
-    """The target row: the robust solve within 4x one member's."""
+    """The ``targets`` entry: the robust solve within 4x one member's (the issue's target)."""
+    name = "robust_ensemble"
+    what = f"robust plan over 8 ensemble members: warm solve <= {TARGET_RATIO:g}x one member's"
     if not r:
-        return dict(name=f"{ROBUST_CASE}: robust solve <= {TARGET_RATIO:g}x one member's", met=False,
-                    value=None, detail="not measured")
-    return dict(name=f"{ROBUST_CASE}: robust solve <= {TARGET_RATIO:g}x one member's ({r['members']} members)",
-                met=bool(r["ratio"] <= TARGET_RATIO), value=round(r["ratio"], 2),
-                detail=f"{r['robust_s']:.2f} s against {r['one_member_s']:.2f} s")
+        return dict(name=name, target=what, measured=None, met=None, detail="not measured")
+    return dict(name=name, target=what, measured=round(r["ratio"], 1), met=bool(r["ratio"] <= TARGET_RATIO),
+                detail=f"{r['robust_s']:.2f} s ({r['robust_iterations']} iterations) against {r['one_member_s']:.2f} s "
+                       f"({r['one_member_iterations']}); {r['per_iteration_ratio']:.0f}x per iteration")
 
 
 def markdown(r) -> str:
