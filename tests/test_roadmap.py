@@ -285,3 +285,28 @@ def test_minimum_time_ranks_by_time():
     assert lengths == sorted(lengths) and len(cls) == 4
     _, starts = ms.starts_of(m, 3)
     assert [s.rank for s in starts] == [1, 2, 3] and starts[0].sides == cls[0].sides
+
+
+def test_a_large_fleet_keeps_the_multistarts_own_starts():
+    """Six vehicles swapping places on a circle (15 pairs that meet): the roadmap's combinations
+    of ways of giving way would take minutes (2^15), so the multi-start's own starts are used,
+    at once; four vehicles (6 pairs) still take the roadmap's."""
+    import math
+    import time
+
+    from pronto_jax.missions import multistart as ms, roadmap
+    from pronto_jax.missions.spec import Mission, Vehicle
+
+    def circle(V):
+        vs = [Vehicle(start=(15 * math.cos(a), 15 * math.sin(a), a + math.pi),
+                      goal=(-15 * math.cos(a), -15 * math.sin(a), a + math.pi))
+              for a in (2 * math.pi * i / V for i in range(V))]
+        return Mission(vehicles=vs, T=40.0, N=200, vehicle_distance=3.0)
+
+    t0 = time.perf_counter()
+    decs, starts = ms.starts_of(circle(6), 8)
+    assert time.perf_counter() - t0 < 30.0  # minutes without the bound (it is a hang, not a timing)
+    assert sum(d.kind == "pair" for d in decs) == 15 > roadmap.MAX_PAIR_DECISIONS
+    assert "roadmap" not in {s.kind for s in starts}
+    _, four = ms.starts_of(circle(4), 8)
+    assert {s.kind for s in four} == {"roadmap"}

@@ -436,15 +436,24 @@ def applies(mission) -> bool:
     return not (field is not None and getattr(field, "has_land", False))
 
 
+#: The most pair decisions (vehicles that meet) the roadmap combines: its fleets' combinations grow
+#: as 2^pairs (a circle of 4 vehicles swapping places, 6 pairs: 0.4 s; 5 vehicles, 10 pairs: 4.5 s;
+#: 6 vehicles, 15 pairs: over 15 minutes).  Beyond it the multi-start's own starts are used.
+MAX_PAIR_DECISIONS = 6
+
+
 def wanted(mission, decs, starts: int) -> bool:
     """Whether a multi-start of ``starts`` (more than one) takes its starts from the roadmap
     (:func:`applies`): where the decisions make more classes than there are starts
     (2^decisions > starts), or where vehicles that meet have obstacles to pass too (the
     multi-start's own bumps for giving way carried paths through obstacles; random mission 52
-    of BENCHMARKS.md lost 7.5 % with them).  Otherwise every class has a start of the
-    multi-start's own (:func:`.multistart.starts_of`)."""
+    of BENCHMARKS.md lost 7.5 % with them).  Otherwise, and where more than
+    :data:`MAX_PAIR_DECISIONS` pairs of vehicles meet, the multi-start's own starts
+    (:func:`.multistart.starts_of`)."""
     if starts < 2 or not decs or not applies(mission):
         return False
+    if sum(d.kind == "pair" for d in decs) > MAX_PAIR_DECISIONS:
+        return False  # the combinations of ways of giving way outgrow the search (the fleet's own starts)
     kinds = {d.kind for d in decs}
     return 2 ** len(decs) > starts or kinds == {"obstacle", "pair"}
 
