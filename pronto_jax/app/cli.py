@@ -479,16 +479,7 @@ def cmd_solve(args) -> int:
             files += export(result, to, default_path(out, to))
     summary_path = os.path.join(out, "summary.json")
     summary = full_summary(result, target=args.target, files=files + [summary_path])
-    files.append(write_json(summary_path, summary))
-    if args.json:
-        files.append(write_json(args.json, summary))
-    say("wrote:")
-    for f in files:
-        say(f"  {f}")
-    if not result.valid:
-        Reporter.warn(f"solved, but the plan is not valid: {result.message.removeprefix('not valid: ')}")
-        return 1
-    return 0
+    return _finish(args, say, files, summary_path, summary, result, "plan")
 
 
 def _solve_robust(mission, args, say, name) -> int:
@@ -542,14 +533,20 @@ def _solve_robust(mission, args, say, name) -> int:
     summary_path = os.path.join(out, "summary.json")
     s["target"] = args.target
     s["files"] = [os.path.basename(f) for f in files + [summary_path]]
-    files.append(write_json(summary_path, s))
+    return _finish(args, say, files, summary_path, s, result, "robust plan")
+
+
+def _finish(args, say, files, summary_path, summary, result, what) -> int:
+    """Write ``summary.json`` (and ``--json``), list the files written, and the exit status: 1
+    with a warning when the ``what`` (plan) is not valid, else 0."""
+    files.append(write_json(summary_path, summary))
     if args.json:
-        files.append(write_json(args.json, s))
+        files.append(write_json(args.json, summary))
     say("wrote:")
     for f in files:
         say(f"  {f}")
     if not result.valid:
-        Reporter.warn(f"solved, but the robust plan is not valid: {result.message.removeprefix('not valid: ')}")
+        Reporter.warn(f"solved, but the {what} is not valid: {result.message.removeprefix('not valid: ')}")
         return 1
     return 0
 
