@@ -24,7 +24,8 @@ from pronto_jax.core.solution import status_name
 from pronto_jax.missions import build
 from pronto_jax.missions.programs import (TRACE_COUNT, batch_program, coarse_ready, compiled, prepare_single,  # noqa: F401
                                           run_single, single_program, start_single)
-from pronto_jax.missions.result import HEADING_TOL_DEG, POSITION_TOL_M, MissionResult, mission_result, plan_metrics  # noqa: F401
+from pronto_jax.missions.result import (HEADING_TOL_DEG, POSITION_TOL_M, RESIM_SAMPLES, MissionResult,  # noqa: F401
+                                        mission_result, plan_metrics)
 from pronto_jax.missions.search import (DEFAULT_BATCH, SEARCH_STRATEGIES, bisect_search, lower_bound_note,  # noqa: F401
                                         no_valid_plan, search_strategy, searched_result)
 from pronto_jax.missions.spec import Mission, check_number
