@@ -129,6 +129,21 @@ def energy_wh(mission, T, u):
     return float(np.sum(power_w(mission, u)) * (float(T) / u.shape[0]) / 3600.0)
 
 
+
+def discretisation_options(so, tf, N: int, cond_N: int, qp_iter_max: int) -> None:
+    """The acados options both peers share (the SQP solve and the SQP-RTI re-planner): ERK with 4
+    stages and 1 step per interval, the exact Hessian with PROJECT regularisation, partially
+    condensed HPIPM (``cond_N`` stages, at most N) and its iteration limit."""
+    so.tf = tf
+    so.integrator_type = "ERK"
+    so.sim_method_num_stages = 4
+    so.sim_method_num_steps = 1
+    so.hessian_approx = "EXACT"
+    so.regularize_method = "PROJECT"
+    so.qp_solver = "PARTIAL_CONDENSING_HPIPM"
+    so.qp_solver_cond_N = min(int(cond_N), N)
+    so.qp_solver_iter_max = int(qp_iter_max)
+
 class AcadosPeer:
     """The acados OCP of ``mission`` on ``problem``'s grid (T, N); built (code generated and
     compiled) once, then :meth:`solve` from a guess as often as needed."""
@@ -217,15 +232,7 @@ class AcadosPeer:
         self.terminal_index = idx
 
         so = ocp.solver_options
-        so.tf = 1.0 if self.free_time else self.T
-        so.integrator_type = "ERK"
-        so.sim_method_num_stages = 4
-        so.sim_method_num_steps = 1
-        so.hessian_approx = "EXACT"
-        so.regularize_method = "PROJECT"
-        so.qp_solver = "PARTIAL_CONDENSING_HPIPM"
-        so.qp_solver_cond_N = min(int(cond_N), self.N)
-        so.qp_solver_iter_max = int(qp_iter_max)
+        discretisation_options(so, 1.0 if self.free_time else self.T, self.N, cond_N, qp_iter_max)
         so.qp_tol = float(qp_tol)  # HPIPM's default tolerance: QP failures (max iterations) at N = 500
         so.nlp_solver_type = "SQP"
         so.globalization = "MERIT_BACKTRACKING"

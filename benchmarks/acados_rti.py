@@ -47,7 +47,7 @@ class AcadosRti:
     """acados SQP-RTI on the re-planning problem of ``mission`` with ``horizon`` stages."""
 
     def __init__(self, mission, horizon, *, cond_N=None, qp_iter_max=100, build_dir=None, name="pronto_rti"):
-        from .acados_peer import setup
+        from .acados_peer import discretisation_options, setup
         setup()
         import casadi as ca
         from acados_template import AcadosModel, AcadosOcp, AcadosOcpSolver
@@ -108,15 +108,8 @@ class AcadosRti:
         ocp.constraints.idxbx_e = self.terminal_index
         ocp.constraints.lbx_e = ocp.constraints.ubx_e = self.goal_values
         so = ocp.solver_options
-        so.tf = 1.0
-        so.integrator_type = "ERK"
-        so.sim_method_num_stages = 4
-        so.sim_method_num_steps = 1
-        so.hessian_approx = "EXACT"
-        so.regularize_method = "PROJECT"
-        so.qp_solver = "PARTIAL_CONDENSING_HPIPM"
-        so.qp_solver_cond_N = min(int(cond_N or max(1, self.N // 4)), self.N)  # N // 10: QP failures at t = 0
-        so.qp_solver_iter_max = int(qp_iter_max)
+        # cond_N: N // 4 by default (N // 10 gave QP failures at t = 0)
+        discretisation_options(so, 1.0, self.N, cond_N or max(1, self.N // 4), qp_iter_max)
         so.nlp_solver_type = "SQP_RTI"
         so.print_level = 0
         self._dir = build_dir or tempfile.mkdtemp(prefix="pronto-bench-acados-rti-")
