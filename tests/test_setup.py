@@ -82,3 +82,10 @@ def test_import_sets_up_nothing_but_float64_and_the_compile_flags(tmp_path):
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got["after_import"] == dict(cache=None, eqx=None, listening=False, x64=True, heavy=[])
     assert got["after"] == dict(cache=str(tmp_path / "cache"), eqx="nan")
+
+
+def test_configure_refuses_a_cache_that_is_no_folder():
+    import pronto_jax
+
+    with pytest.raises(ValueError, match="cache: expected True, False or a folder"):
+        pronto_jax.configure(cache=5)

@@ -91,6 +91,8 @@ def configure(*, cache=True) -> dict:
     ``{"cache": folder or None}``.  (:func:`pronto_jax.runtime.exec_cache.start` calls it, then
     registers its counter of JAX's cache hits.)
     """
+    if not (isinstance(cache, bool) or isinstance(cache, (str, os.PathLike))):
+        raise ValueError(f"cache: expected True, False or a folder, got {cache!r}")
     if _CONFIGURED["done"]:
         return {"cache": _CONFIGURED["cache"]}
     os.environ.setdefault("EQX_ON_ERROR", "nan")
