@@ -149,8 +149,8 @@ def describe(obj) -> str:
     raise Uncacheable(f"no stable description of {type(obj).__name__}")
 
 
-#: Libraries whose module-level functions and classes (pytree nodes: interpax's interpolators of a
-#: gridded current are equinox modules) are named by module and name; their versions are in the key.
+#: Libraries whose module-level functions and classes (pytree nodes: interpax's interpolator of a
+#: moving obstacle's track is an equinox module) are named by module and name; their versions are in the key.
 _LIBRARIES = ("numpy", "jax", "jaxlib", "interpax", "equinox")
 
 
