@@ -319,3 +319,19 @@ def test_cubic_grid_is_interpaxs_spline(steady):
     mine2, ref2 = ocean.CubicGrid.fit((x, y), g), interpax.Interpolator2D(x, y, g, method="cubic2", extrap=True,
                                                                           even_spacing=False)
     np.testing.assert_allclose(mine2(q[:, 0], q[:, 1]), ref2(q[:, 0], q[:, 1]), rtol=0, atol=1e-12)
+    # the host evaluation (numpy, no JAX dispatch: guesses and maps) is interpax's spline too
+    np.testing.assert_allclose(mine.host(q[:, 0], q[:, 1], q[:, 2]), ref(q[:, 0], q[:, 1], q[:, 2]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(mine2.host(q[:, 0], q[:, 1]), ref2(q[:, 0], q[:, 1]), rtol=0, atol=1e-12)
+    assert isinstance(mine.host(q[:, 0], q[:, 1], q[:, 2]), np.ndarray)
+
+
+def test_current_at_evaluates_a_gridded_current_on_the_host_as_jax_does():
+    from pronto_jax.ocean.values import current_at
+
+    field = load_mission(os.path.join(os.path.dirname(__file__), "..", "missions", "ocean_gyre.toml")).current
+    rng = np.random.default_rng(2)
+    x, y, t = rng.uniform(-50, 450, 40), rng.uniform(-50, 250, 40), rng.uniform(0, 2000, 40)
+    host = current_at(field, x, y, t)
+    want = np.stack(ocean.grid_current(jnp.asarray(x), jnp.asarray(y), jnp.asarray(t), field.params), axis=1)
+    assert isinstance(host, np.ndarray) and host.shape == (40, 2)
+    np.testing.assert_allclose(host, want, rtol=0, atol=1e-12)

@@ -117,7 +117,16 @@ def _grid_samples(current, bounds, t, n, *, mask=True):
     """(X, Y, vx, vy, d) of a gridded current on an n = (nx, ny) sample grid at time t: the current
     (NaN on land when ``mask``) and the signed distance to land d (m, < 0 on land; +inf without land)."""
     X, Y = np.meshgrid(np.linspace(bounds[0], bounds[1], n[0]), np.linspace(bounds[2], bounds[3], n[1]))
-    vx, vy, d = _grid_sampler()(X, Y, float(t), current.params)
+    p = current.params
+    from pronto_jax.ocean.fields import grid_current
+
+    if current.fn is grid_current:  # the splines in numpy on the host: no program to compile
+        q = (X.ravel(), Y.ravel())
+        uv = p.uv.host(*q, np.full(X.size, float(t)))
+        vx, vy = uv[:, 0].reshape(X.shape), uv[:, 1].reshape(X.shape)
+        d = np.full(X.shape, np.inf) if p.sdf is None else p.sdf.host(*q).reshape(X.shape)
+    else:
+        vx, vy, d = _grid_sampler()(X, Y, float(t), p)
     d = np.asarray(d)
     land = d < 0 if mask else np.zeros(d.shape, bool)
     vx, vy = np.where(land, np.nan, np.asarray(vx)), np.where(land, np.nan, np.asarray(vy))

@@ -102,20 +102,20 @@ def _hermite_tensor(axes, f):
     return out
 
 
-def _cell(knots, q):
+def _cell(knots, q, xp=jnp):
     """The cell of each query: ``(index of its lower knot, local coordinate in [0, 1] inside, width)``."""
-    i = jnp.clip(jnp.searchsorted(knots, q, side="right"), 1, knots.shape[0] - 1)
+    i = xp.clip(xp.searchsorted(knots, q, side="right"), 1, knots.shape[0] - 1)
     lo = knots[i - 1]
     w = knots[i] - lo
     return i - 1, (q - lo) / w, w
 
 
-def _hermite_basis(t, w):
+def _hermite_basis(t, w, xp=jnp):
     """``(Nq, 2, 2)``: the cubic Hermite basis on a cell of width w, [corner, derivative order]."""
     t2 = t * t
     t3 = t2 * t
-    return jnp.stack([jnp.stack([2 * t3 - 3 * t2 + 1, w * (t3 - 2 * t2 + t)], -1),
-                      jnp.stack([3 * t2 - 2 * t3, w * (t3 - t2)], -1)], -2)
+    return xp.stack([xp.stack([2 * t3 - 3 * t2 + 1, w * (t3 - 2 * t2 + t)], -1),
+                     xp.stack([3 * t2 - 2 * t3, w * (t3 - t2)], -1)], -2)
 
 
 @jax.tree_util.register_pytree_node_class
@@ -150,16 +150,27 @@ class CubicGrid:
         return self.D[(slice(None),) * d + (0,) * d]
 
     def __call__(self, *q):
-        d = len(self.axes)
-        cells = [_cell(a, jnp.asarray(v, dtype=jnp.float64)) for a, v in zip(self.axes, q)]
-        two = jnp.arange(2)
+        return self._evaluate(q, jnp, self.axes, self.D)
+
+    def host(self, *q):
+        """The spline at the queries (1-D arrays) in NumPy on the host, without JAX dispatch (each eager
+        JAX operation compiles a small program in a fresh process): the guess curves and maps."""
+        if getattr(self, "_host", None) is None:
+            self._host = ([np.asarray(a) for a in self.axes], np.asarray(self.D))
+        return self._evaluate(q, np, *self._host)
+
+    @staticmethod
+    def _evaluate(q, xp, axes, D):
+        d = len(axes)
+        cells = [_cell(a, xp.asarray(v, dtype=np.float64), xp) for a, v in zip(axes, q)]
+        two = xp.arange(2)
         index = tuple(c[0].reshape((-1,) + (1,) * d) + two.reshape((1,) + (1,) * k + (2,) + (1,) * (d - k - 1))
                       for k, c in enumerate(cells))
-        G = self.D[index]  # (Nq, 2 corners per axis, 2 derivative orders per axis, ...)
-        bases = [_hermite_basis(t, w) for _, t, w in cells]
+        G = D[index]  # (Nq, 2 corners per axis, 2 derivative orders per axis, ...)
+        bases = [_hermite_basis(t, w, xp) for _, t, w in cells]
         letters = "abc"[:d], "pqr"[:d]
         spec = "n" + letters[0] + letters[1] + "...," + ",".join(f"n{a}{p}" for a, p in zip(*letters)) + "->n..."
-        return jnp.einsum(spec, G, *bases)
+        return xp.einsum(spec, G, *bases)
 
 
 
