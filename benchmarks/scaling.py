@@ -105,6 +105,7 @@ def scaling_batch(Bs, *, N, repeats, cache) -> dict:
     import numpy as np
 
     import pronto_jax as pj
+    from pronto_jax.diff import batch as batch_mod
     from pronto_jax.missions import build
 
     from . import cases
@@ -129,7 +130,7 @@ def scaling_batch(Bs, *, N, repeats, cache) -> dict:
                    cpu_ratio_to_one=json_float(st["cpu_median"] / one.warm["cpu_median"]),
                    iterations_max=int(its.max()), iterations_mean=float(its.mean()),
                    converged=int(np.sum(np.asarray(sols.converged))))
-        c = pj.batch.chunk_size("auto", jax.devices())
+        c = batch_mod.chunk_size("auto", jax.devices())
         if c is not None and B > c:
             # what pj.solve_batch does by default on a CPU: vmap-ped chunks of c, one after another
             stacked = pj.stack_problems([prob.replace(T=float(T)) for T in np.asarray(Ts)])

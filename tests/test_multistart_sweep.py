@@ -22,16 +22,17 @@ PI = math.pi
 
 def ipopt_best_T(mission):
     """IPOPT's smallest free-final-time optimum over starts in every class (the multi-start's
-    default and class guesses), and the T of each start that converged."""
+    default and class guesses, or the roadmap's classes where the multi-start takes those), and
+    the T of each start that converged."""
     from pronto_bench import peers
     peer = peers.ipopt_free_time_peer(mission)
     T0 = mintime.initial_T(mission)
     _, starts = ms.starts_of(mission, mission.tuning.starts)
     Ts = []
     for st in starts:
-        if st.kind not in ("default", "class"):
+        if st.kind not in ("default", "class", "roadmap"):
             continue
-        gx, gu = (np.asarray(a) for a in build.guess(mission, T0, bumps=st.bumps))
+        gx, gu = (np.asarray(a) for a in ms.start_guess(mission, T0, st))
         r = peer.solve(T=T0, x_guess=gx, u_guess=gu)
         if r.success:
             Ts.append(float(r.T))
