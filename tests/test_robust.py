@@ -81,6 +81,27 @@ def test_member_dimension_file_gives_each_perturbed_gyre_and_their_mean(ensemble
     assert np.abs(e.members[0].u - e.members[1].u)[sea].max() > 0.02
 
 
+def test_members_fitted_together_are_each_members_own_spline(ensemble_file, tmp_path):
+    """Ensemble.currents() fits the members' splines in one pass (a trailing member axis); each is the
+    spline CubicGrid.fit makes of that member alone.  A file read twice opens once for its dimensions,
+    and again once it has changed."""
+    from pronto_jax.ocean.fields import CubicGrid
+
+    d, path = ensemble_file
+    e = ens.load_ensemble(path, geo=GEO)
+    for m, c in zip(e.members, e.currents()):
+        alone = CubicGrid.fit((m.x, m.y, m.t), np.stack([m.u, m.v], axis=-1))
+        np.testing.assert_allclose(np.asarray(c.params.uv.D), np.asarray(alone.D), rtol=0, atol=1e-13)
+        np.testing.assert_allclose(np.asarray(c.params.sdf.D), np.asarray(CubicGrid.fit((m.x, m.y), m.sdf).D),
+                                   rtol=0, atol=1e-13)
+    copy = tmp_path / "copy.nc"
+    copy.write_bytes(open(path, "rb").read())
+    assert ens.member_dim_of(copy) == "member"
+    single = synthetic.make_ocean("double-gyre", tmp_path / "single.nc", **SMALL)
+    copy.write_bytes(open(single, "rb").read())  # the same name, now without a member dimension
+    assert ens.member_dim_of(copy) is None
+
+
 def test_mission_file_reads_an_ensemble_either_way_and_writes_it_back(ensemble_file, tmp_path):
     d, path = ensemble_file
     m1 = loads_mission(MISSION.format(robust='robust = "mean"', current=f'file = "{path}"'))
@@ -247,6 +268,60 @@ def test_the_smooth_worst_is_a_log_sum_exp_of_the_member_costs(small_robust):
 # -- the demonstration: the double-gyre ensemble with an island and a crossing vessel ---------------
 MISSION_FILE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "missions",
                             "gyre_ensemble.toml")
+
+
+def test_route_classes_take_the_island_on_either_side():
+    """The straight route of missions/gyre_ensemble.toml crosses the island: the classes are the default
+    guess (build.guess's own side) and the other side, each guess clear of land by land_safety (the
+    host's FITPACK distance) and abreast of the island's centre on opposite sides of the route."""
+    mission = load_mission(MISSION_FILE).replace(ensemble=(), robust=None)
+    field = mission.current.field
+    classes = robust.route_classes(mission)
+    assert len(classes) == 2 and classes[0][1] is None
+    v = mission.vehicles[0]
+    a, b = np.asarray(v.start[:2]), np.asarray(v.goal[:2])
+    e = (b - a) / np.linalg.norm(b - a)
+    stbd = np.array([-e[1], e[0]])
+    X, Y = _grid_nodes(field)
+    centre = np.array([X[field.land].mean(), Y[field.land].mean()])
+    assert field.distance_to_land(*(a + e * ((centre - a) @ e))) < 0  # the straight route crosses the island
+    sides = []
+    for words, bumps in classes:
+        gx, _ = build.guess(mission, mission.T, bumps=bumps)
+        pos = np.asarray(gx)[:, :2]
+        assert min(field.distance_to_land(*q) for q in pos) >= mission.land_safety
+        k = int(np.argmin(np.abs((pos - centre) @ e)))
+        sides.append(float(np.sign((pos[k] - centre) @ stbd)))
+        assert ("starboard" if sides[-1] > 0 else "port") in words
+    assert sides[0] == -sides[1]
+    np.testing.assert_array_equal(np.asarray(build.guess(mission, mission.T)[0]),
+                                  np.asarray(build.guess(mission, mission.T, bumps=classes[0][1])[0]))
+
+
+@pytest.mark.slow  # two 8-member robust solves: a 54-state problem, minutes of CPU on 2 cores
+def test_the_robust_plan_takes_the_cheaper_way_round_the_island():
+    """The robust plan starts from the class whose mean-field plan costs the members least; solved from
+    the other class's mean-field plan (with its own gains) the robust plan costs the members more, in
+    their flights (adaptive Tsit5 under the law, not the solver's grid)."""
+    mission = load_mission(MISSION_FILE)
+    res = robust.solve_robust(mission, "mean")
+    assert res.valid and sum(c["chosen"] for c in res.classes) == 1 and len(res.classes) == 2
+    plain = mission.replace(ensemble=(), robust=None)
+    members = tuple(mission.ensemble)
+    other = next(c for c in res.classes if not c["chosen"])
+    bumps = dict(robust.route_classes(plain))[other["route"]]
+    mf = plan.solve_energy(plain, guess=build.guess(plain, plain.T, bumps=bumps))
+    prob, guess = robust.robust_problem(plain, members, mf.solution.x, mf.solution.u, mf.solution.K, mode="mean")
+    exe, _ = robust._program(prob, guess, res.options)
+    rs = exe(prob, guess)
+    n = build.NX
+    fl = robust.fly(plain, members, np.asarray(rs.x[:, :n]), np.asarray(rs.u), np.asarray(mf.solution.K))
+    there = np.mean([o["energy_wh"] for o in robust.member_outcomes(plain, fl)])
+    here = res.summary()["mean_energy_wh"]
+    assert here < there, (here, there)
+    # and the class was chosen by the members' mean energy of the mean-field plans
+    chosen = next(c for c in res.classes if c["chosen"])
+    assert chosen["members_mean_energy_wh"] < other["members_mean_energy_wh"]
 
 
 @pytest.mark.slow  # the 8-member robust solve: a 54-state problem, minutes of CPU on 2 cores

@@ -41,6 +41,15 @@ flown with, :class:`~pronto_jax.core.solution.Solution`'s ``K``), linear in t be
 times, and held in the robust solve: data, like the members' currents.  The mean-field plan,
 flown in each member under its own law, is the comparison :func:`solve_robust` reports.
 
+The way round: the robust solve is a local (Newton) method and keeps the route class of its start.
+It starts from the mean-field plan of the class whose flights cost the members least
+(:func:`route_classes`: the plan ``pronto-jax solve`` makes, and the other side of any land its
+straight routes cross, which neither the default guess nor the multi-start's decisions try).  On
+missions/gyre_ensemble.toml the plain plan passes west of the island and ahead of the crossing
+vessel (19.7 Wh on the members' mean); its robust plan had to pass north of the vessel and came
+back to the goal in an S-turn (31.5 Wh).  East of the island (12.9 Wh on the mean-field plan) the
+robust plan costs 17.7 Wh and arrives heading north without a detour.
+
 A mission without an ensemble never reaches this module: its program is the one it was.
 """
 from __future__ import annotations
@@ -435,6 +444,7 @@ class RobustResult:
     problem: object = dataclasses.field(default=None, repr=False)  # the robust Problem (augmented state)
     guess: object = dataclasses.field(default=None, repr=False)  # its guess (the mean-field plan)
     options: object = dataclasses.field(default=None, repr=False)  # its Options
+    classes: list = dataclasses.field(default_factory=list)  # the route classes planned on the mean (route_classes)
 
     @property
     def status(self) -> str:
@@ -466,8 +476,107 @@ class RobustResult:
                  reference_energy_wh=float(self.reference.total_energy_wh),
                  mean_field=dict(mf, plan_energy_wh=float(self.mean_field.total_energy_wh),
                                  valid_in_every_member=mf["members_valid"] == len(mf["members"])),
-                 price_mean_energy_wh=rob["mean_energy_wh"] - mf["mean_energy_wh"])
+                 price_mean_energy_wh=rob["mean_energy_wh"] - mf["mean_energy_wh"], route_classes=self.classes)
         return s
+
+
+# -- the route classes the robust plan chooses from ---------------------------------------------------
+#: At most this many classes (ways round the land the straight routes cross) are planned on the
+#: ensemble mean and flown in the members to choose the robust solve's start.
+MAX_CLASSES = 4
+
+
+def _land_side_bump(mission, i, side, sdf, s, path):
+    """The smallest lateral bump ``(amplitude, s0, width)`` that takes vehicle ``i``'s straight path round
+    the land it crosses on ``side`` (+1 starboard, −1 port), found as :func:`build.lateral_offsets` finds
+    its one side (the same amplitudes and widths, so that its own bump is recognised), or None."""
+    start = np.asarray(mission.vehicles[i].start[:2], dtype=float)
+    goal = np.asarray(mission.vehicles[i].goal[:2], dtype=float)
+    d = goal - start
+    L = float(np.linalg.norm(d))
+    need = mission.land_safety + 2.0
+    if L < 1e-9 or sdf(path).min() >= need:
+        return None
+    e = d / L
+    stbd = np.array([-e[1], e[0]])
+    s0 = float(np.clip(s[int(np.argmin(sdf(path)))], 0.1, 0.9))
+    for amp in np.linspace(0.05, 1.0, 40) * L:
+        for width in (0.2, 0.3):
+            g = np.exp(-0.5 * ((s - s0) / width) ** 2) * np.sin(np.pi * s)
+            if sdf(path + side * amp * g[:, None] * stbd[None, :]).min() >= need:
+                return (float(side * amp), s0, width)
+    return None
+
+
+def route_classes(mission: Mission):
+    """The guesses' bumps of the classes the robust plan chooses from: ``[(words, bumps)]``, the
+    default guess's first (``bumps`` None), then every vehicle whose straight route crosses land
+    taken round its other side (and the combinations, :data:`MAX_CLASSES` in all).
+
+    The default guess (:func:`build.lateral_offsets`) takes a route round land on the side of the
+    smaller bump and the multi-start's decisions are obstacles and pairs of vehicles only, so a plan
+    never tries the other side of an island; in an ensemble the sides differ by more than the
+    members' spread (missions/gyre_ensemble.toml: 19.7 Wh west of the island, 12.9 Wh east, the
+    members' mean of the mean-field plan)."""
+    import itertools
+
+    field = mission.current.field
+    if field is None or not field.has_land:
+        return [("default", None)]
+    from scipy.interpolate import RegularGridInterpolator
+
+    sdf = RegularGridInterpolator((field.x, field.y), field.sdf, bounds_error=False, fill_value=None)
+    s = np.linspace(0.0, 1.0, 201)
+    default = build.lateral_offsets(mission)
+    flips = []  # per vehicle crossing land: (i, its default bumps with the land bump on the other side)
+    for i, v in enumerate(mission.vehicles):
+        a, b = np.asarray(v.start[:2], dtype=float), np.asarray(v.goal[:2], dtype=float)
+        path = a[None, :] + s[:, None] * (b - a)[None, :]
+        sides = {side: _land_side_bump(mission, i, side, sdf, s, path) for side in (1.0, -1.0)}
+        own = [side for side, bump in sides.items() if bump is not None and bump in default[i]]
+        if not own:
+            continue
+        other = -own[0]
+        if sides[other] is None:
+            continue
+        flips.append((i, [bb for bb in default[i] if bb != sides[own[0]]] + [sides[other]],
+                      "port" if other < 0 else "starboard", "port" if own[0] < 0 else "starboard"))
+    if not flips:
+        return [("default", None)]
+    out = [("; ".join(f"{mission.vehicles[i].name} round the land to its {w}" for i, _, _, w in flips), None)]
+    for k in range(1, len(flips) + 1):
+        for combo in itertools.combinations(flips, k):
+            if len(out) >= MAX_CLASSES:
+                return out
+            bumps = [list(bb) for bb in default]
+            flipped = {i: (bb, w) for i, bb, w, _ in combo}
+            for i, (bb, _) in flipped.items():
+                bumps[i] = bb
+            words = "; ".join(f"{mission.vehicles[i].name} round the land to its "
+                              f"{flipped[i][1] if i in flipped else w}" for i, _, _, w in flips)
+            out.append((words, bumps))
+    return out
+
+
+def _class_plans(plain, members, starts, samples, log=None):
+    """The mean-field plan of every class (:func:`route_classes`), each flown in every member:
+    ``[dict(words, plan, flight, outcomes, members_mean_energy_wh)]``, cheapest members' mean first
+    among the plans valid in the mean current."""
+    out = []
+    for words, bumps in route_classes(plain):
+        if bumps is None and multistart.applies(plain, starts):
+            mf = multistart.solve_energy(plain, starts=starts)
+        elif bumps is None:
+            mf = plan.solve_energy(plain)
+        else:
+            mf = plan.solve_energy(plain, guess=build.guess(plain, plain.T, bumps=bumps))
+        sol = mf.solution
+        fl = fly(plain, members, sol.x, sol.u, np.asarray(sol.K), samples=samples)
+        outs = member_outcomes(plain, fl)
+        out.append(dict(words=words, plan=mf, flight=fl, outcomes=outs,
+                        members_mean_energy_wh=float(np.mean([o["energy_wh"] for o in outs]))))
+    out.sort(key=lambda c: (not bool(c["plan"].valid), c["members_mean_energy_wh"]))
+    return out
 
 
 def solve_robust(mission: Mission, mode: Optional[str] = None, *, starts: Optional[int] = None,
@@ -475,9 +584,12 @@ def solve_robust(mission: Mission, mode: Optional[str] = None, *, starts: Option
     """The robust plan of ``mission`` over its ``ensemble`` (``mode``: default ``mission.robust``,
     else "mean"), with the plan made on the ensemble mean and both flown in every member.
 
-    1. the plan ``pronto-jax solve`` makes of the mean current (``starts``: its multi-start);
+    1. the plans of the mean current of every route class (:func:`route_classes`: the plan ``pronto-jax
+       solve`` makes, ``starts`` its multi-start, and the other ways round the land), each flown in every
+       member under its own law (:func:`fly`, :func:`member_outcomes`); the mean-field plan is the class
+       valid in the mean current whose flights cost the members least on the mean;
     2. the robust problem (:func:`robust_problem`) with that plan's gains, solved from that plan;
-    3. both plans flown in every member under their law (:func:`fly`), measured (:func:`member_outcomes`).
+    3. the robust plan flown in every member under its law, measured.
 
     ``temperature``: the smooth worst's τ as a fraction of the members' mean cost on the mean-field
     plan.  Raises ValueError naming the argument for a mission without an ensemble.
@@ -499,16 +611,15 @@ def solve_robust(mission: Mission, mode: Optional[str] = None, *, starts: Option
     plain = mission.replace(ensemble=(), robust=None)
     build.check_memory(plain, batch=M + 1)
     t0 = time.perf_counter()
-    if multistart.applies(plain, starts):
-        mf = multistart.solve_energy(plain, starts=starts)
-    else:
-        mf = plan.solve_energy(plain)
+    classes = _class_plans(plain, members, starts, samples)
     mf_seconds = time.perf_counter() - t0
+    best = classes[0]
+    mf = best["plan"]
     sol = mf.solution
     K = np.asarray(sol.K)
     n = NX * plain.n_vehicles
-    flights = {"mean_field": fly(plain, members, sol.x, sol.u, K, samples=samples)}
-    outcomes = {"mean_field": member_outcomes(plain, flights["mean_field"])}
+    flights = {"mean_field": best["flight"]}
+    outcomes = {"mean_field": best["outcomes"]}
     tau = 1.0
     if mode == "worst":  # τ relative to the members' costs (kJ of energy-weighted power, and the goal)
         w = float(plain.tuning.energy_weight)
@@ -527,6 +638,9 @@ def solve_robust(mission: Mission, mode: Optional[str] = None, *, starts: Option
     reference = result.mission_result(plain, "energy", float(plain.T), ref, resim, metrics, timing=(compile_s, solve_s))
     flights["robust"] = fly(plain, members, np.asarray(rs.x[:, :n]), np.asarray(rs.u), K, samples=samples)
     outcomes["robust"] = member_outcomes(plain, flights["robust"])
+    table = [dict(route=c["words"], plan_energy_wh=float(c["plan"].total_energy_wh), valid=bool(c["plan"].valid),
+                  members_mean_energy_wh=c["members_mean_energy_wh"],
+                  members_valid=int(sum(o["valid"] for o in c["outcomes"])), chosen=c is best) for c in classes]
     return RobustResult(mission=mission, mode=mode, reference=reference, mean_field=mf, gains=K, solution=rs,
                         flights=flights, outcomes=outcomes, compile_seconds=compile_s, solve_seconds=solve_s,
-                        mean_field_seconds=mf_seconds, problem=prob, guess=guess, options=opts)
+                        mean_field_seconds=mf_seconds, problem=prob, guess=guess, options=opts, classes=table)

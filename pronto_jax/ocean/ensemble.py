@@ -14,6 +14,7 @@ evaluates every member's current with one ``vmap``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 from typing import Optional, Sequence
 
@@ -67,12 +68,38 @@ class Ensemble:
         return self._mean
 
     def currents(self):
-        """Each member's :class:`~pronto_jax.ocean.currents.Current` (kind ``"grid"``)."""
+        """Each member's :class:`~pronto_jax.ocean.currents.Current` (kind ``"grid"``), their splines
+        fitted together (:func:`_fit_members`)."""
+        _fit_members(self.members)
         return tuple(m.current() for m in self.members)
 
     def stacked(self):
         """The members' :class:`~pronto_jax.ocean.fields.GridParams` stacked along a leading axis (M, ...)."""
         return jax.tree.map(lambda *a: jnp.stack([jnp.asarray(v) for v in a]), *[m.params() for m in self.members])
+
+
+def _fit_members(members):
+    """Fit the splines of the members not fitted yet (their :meth:`OceanField.params`) in one pass: the
+    members share the grid, so their velocities are one array with a trailing member axis (one scipy
+    spline per axis and derivative instead of one per member); the land's signed distance once per
+    distinct land mask."""
+    todo = [m for m in members if m._params is None]
+    if len(todo) < 2:
+        return
+    m0 = todo[0]
+    axes = [np.asarray(a, dtype=float) for a in (m0.x, m0.y, m0.t)]
+    uv = np.stack([np.stack([m.u, m.v], axis=-1) for m in todo], axis=-1)  # (nx, ny, nt, 2, M)
+    D = fields._hermite_tensor(axes, uv)
+    jaxes = [jnp.asarray(a) for a in axes]
+    sdfs = {}
+    for k, m in enumerate(todo):
+        sdf = None
+        if m.sdf is not None:
+            key = m.sdf.tobytes()
+            if key not in sdfs:
+                sdfs[key] = fields.CubicGrid.fit((m.x, m.y), m.sdf)
+            sdf = sdfs[key]
+        m._params = fields.GridParams(fields.CubicGrid(jaxes, jnp.asarray(D[..., k])), sdf, m)
 
 
 def ensemble_mean(members: Sequence[OceanField], *, source: str = "ensemble mean") -> OceanField:
@@ -99,11 +126,27 @@ def member_dim_of(path, ensemble_dim: Optional[str] = None) -> Optional[str]:
         if ensemble_dim is not None:
             raise FieldFileError(path, "ensemble_dim applies to NetCDF files; give an NPZ ensemble as files = [...]")
         return None
-    ds = fields._open_netcdf(os.fspath(path))
+    return _member_dim(path, _netcdf_dims(os.fspath(path)), ensemble_dim)
+
+
+@functools.lru_cache(maxsize=32)
+def _netcdf_dims_at(path, mtime_ns, size):
+    ds = fields._open_netcdf(path)
     try:
-        dims = list(ds.dims)
+        return tuple(ds.dims)
     finally:
         ds.close()
+
+
+def _netcdf_dims(path):
+    """The dimensions of a NetCDF file, read once per version of the file (a mission file's loader asks
+    before it reads the ensemble)."""
+    st = os.stat(path)
+    return _netcdf_dims_at(os.path.abspath(path), st.st_mtime_ns, st.st_size)
+
+
+def _member_dim(path, dims, ensemble_dim):
+    dims = list(dims)
     if ensemble_dim is not None:
         if ensemble_dim not in dims:
             raise FieldFileError(path, f"no dimension {ensemble_dim!r} (ensemble_dim); its dimensions: "
@@ -123,12 +166,14 @@ def load_ensemble(paths, *, ensemble_dim: Optional[str] = None, u: Optional[str]
         path = os.fspath(paths)
         if not os.path.exists(path):
             raise FieldFileError(path, "no such file")
-        dim = member_dim_of(path, ensemble_dim)
-        if dim is None:
-            raise FieldFileError(path, f"no member dimension ({', '.join(MEMBER_DIMS)}): one file of an "
-                                       "ensemble needs one, or give the members as files = [...]")
-        ds = fields._open_netcdf(path)
+        if path.lower().endswith(".npz"):
+            member_dim_of(path, ensemble_dim)  # refuses ensemble_dim
+        ds = fields._open_netcdf(path) if not path.lower().endswith(".npz") else None
         try:
+            dim = None if ds is None else _member_dim(path, ds.dims, ensemble_dim)
+            if dim is None:
+                raise FieldFileError(path, f"no member dimension ({', '.join(MEMBER_DIMS)}): one file of an "
+                                           "ensemble needs one, or give the members as files = [...]")
             count = int(ds.sizes[dim])
             members = []
             for i in range(count):
@@ -136,7 +181,8 @@ def load_ensemble(paths, *, ensemble_dim: Optional[str] = None, u: Optional[str]
                 f.source = f"{path}[{dim}={i}]"
                 members.append(f)
         finally:
-            ds.close()
+            if ds is not None:
+                ds.close()
         try:
             return Ensemble(tuple(members), source=path)
         except ValueError as err:
