@@ -390,6 +390,13 @@ POLISH_MARGIN = 0.01
 #: Starts of one class polished before the class is given up (then once more with the barrier
 #: restarted from the coarse plan).
 POLISH_TRIES = 2
+#: A sweep whose starts' work on the full grid, ``starts · N · n³`` (n states), reaches this takes
+#: the coarse grid on a first run too (:meth:`_Sweep._coarse_pays`), not only once the coarse
+#: chain is compiled: issue 30's six vehicles swapping on a circle (8 starts, N = 500, n = 36:
+#: 1.9e8) planned in 57 s on a first run and 45 s on the second with the full grid, 32 s and
+#: 11 s with the coarse chain (BENCHMARKS.md, fleets that keep in touch); a single vehicle's
+#: (n = 6: 8.6e5 at 8 starts) or two vehicles' (n = 12) multi-starts keep the full grid.
+COARSE_SWEEP_WORK = 2e7
 
 
 class _Sweep:
@@ -436,7 +443,7 @@ class _Sweep:
             pc, gc0 = solver.coarse_problem(self.problem, g0, self.c)
             chain = [(programs.solve_program, (pc, gc0), dict(options=solver.coarse_options(self.options))),
                      (programs.refine_program, (self.problem, None, g0), dict(options=self.options)), check]
-            if not (coarse or (coarse is None and plan.coarse_ready(chain))):
+            if not (coarse or (coarse is None and (plan.coarse_ready(chain) or self._coarse_pays()))):
                 chain, self.c = None, 1  # the full grid until the coarse chain is compiled (as a single plan)
         if chain is not None:
             self.coarse_problem = pc
@@ -448,6 +455,13 @@ class _Sweep:
         self.t0 = time.perf_counter()
         self.run_s = 0.0
         self.pending = plan.start_single(self.programs)
+
+    def _coarse_pays(self) -> bool:
+        """Whether the starts' full-grid solves would cost more than the coarse chain's extra
+        compile (the coarse solve's program), even on a first run: their work ``starts · N · n³``
+        (the Riccati sweeps') of at least :data:`COARSE_SWEEP_WORK`."""
+        n = int(self.problem.n_states)
+        return len(self.starts) * int(self.problem.N) * n ** 3 >= COARSE_SWEEP_WORK
 
     def _run(self, pending, *args):
         exe = pending.result()[0]
