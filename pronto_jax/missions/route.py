@@ -167,7 +167,17 @@ def warp(t, p, n_passages):
     """
     tau, v = _rate_nodes(p, n_passages)
     scale = tau[-1] / _raw_warp(tau[-1], tau, v) * _time_scale(p)
-    return scale * _raw_warp(t, tau, v), scale * jnp.interp(t, tau, v)
+    return scale * _raw_warp(t, tau, v), scale * _rate(t, tau, v)
+
+
+def _rate(t, tau, v):
+    """The piecewise-linear rate with nodes ``(τ, v)`` at ``t``, held at its end values outside
+    ``[τ_0, τ_-1]``: ``jnp.interp(t, τ, v)`` as a sum over the segments, without interp's search
+    (a smaller program in every derivative of the route's functions)."""
+    lo, L = tau[:-1], tau[1:] - tau[:-1]
+    dv = v[1:] - v[:-1]
+    ramp = jnp.clip(t - lo, 0.0, L) * dv / jnp.where(L > 0, L, 1.0)
+    return v[0] + jnp.sum(jnp.where(L > 0, ramp, jnp.where(t >= lo, dv, 0.0)))
 
 
 def _time_scale(p):

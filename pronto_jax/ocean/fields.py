@@ -103,8 +103,18 @@ def _hermite_tensor(axes, f):
 
 
 def _cell(knots, q, xp=jnp):
-    """The cell of each query: ``(index of its lower knot, local coordinate in [0, 1] inside, width)``."""
-    i = xp.clip(xp.searchsorted(knots, q, side="right"), 1, knots.shape[0] - 1)
+    """The cell of each query: ``(index of its lower knot, local coordinate in [0, 1] inside, width)``.
+
+    In JAX the search compares the query with every knot (``method="compare_all"``): a few
+    dozen knots per axis, and no loop inside the solve's per-step programs.  JAX's default
+    (a binary search as a ``while`` loop, one per axis in every derivative of the current)
+    made a gridded-current mission's solve compile about 13 % longer (ocean_gyre, three
+    alternating runs each, BENCHMARKS.md) for the same warm solve time."""
+    if xp is jnp:
+        i = jnp.searchsorted(knots, q, side="right", method="compare_all")
+    else:
+        i = np.searchsorted(knots, q, side="right")
+    i = xp.clip(i, 1, knots.shape[0] - 1)
     lo = knots[i - 1]
     w = knots[i] - lo
     return i - 1, (q - lo) / w, w
