@@ -102,6 +102,41 @@ def test_members_fitted_together_are_each_members_own_spline(ensemble_file, tmp_
     assert ens.member_dim_of(copy) is None
 
 
+def test_an_ensemble_read_again_comes_from_the_read_cache(ensemble_file, tmp_path, monkeypatch):
+    """A second read of one ensemble file takes its members, mean and splines from the read cache (no
+    NetCDF opened), equal to the first read's; a changed file is read again."""
+    from pronto_jax.ocean import fields
+
+    d, path = ensemble_file
+    copy = tmp_path / "again.nc"
+    copy.write_bytes(open(path, "rb").read())
+    first = ens.load_ensemble(copy, geo=GEO)
+    first.currents(), first.mean.params()
+    target = ens._cache_file(os.fspath(copy), "ensemble", (None, None, None, None, None, GEO.origin))
+    assert target is not None and os.path.exists(target)
+    real_open = fields._open_netcdf
+
+    def refuse(p):
+        raise AssertionError(f"opened {p}")
+
+    monkeypatch.setattr(fields, "_open_netcdf", refuse)
+    again = ens.load_ensemble(copy, geo=GEO)
+    assert len(again) == len(first) and again.source == first.source
+    for a, b in list(zip(first.members, again.members)) + [(first.mean, again.mean)]:
+        for name in ("x", "y", "t", "u", "v", "land", "sdf", "lat", "lon"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+        assert (a.source, a.time_origin, a.steady) == (b.source, b.time_origin, b.steady)
+        np.testing.assert_array_equal(np.asarray(a.params().uv.D), np.asarray(b.params().uv.D))
+        np.testing.assert_array_equal(np.asarray(a.params().sdf.D), np.asarray(b.params().sdf.D))
+    monkeypatch.setattr(fields, "_open_netcdf", real_open)
+    other = synthetic.make_ocean("double-gyre", tmp_path / "other.nc", members=3, seed=8, **SMALL)
+    before = os.stat(copy).st_mtime_ns
+    copy.write_bytes(open(other, "rb").read())
+    os.utime(copy, ns=(before + 10**9, before + 10**9))  # a coarse file-system clock still sees the change
+    changed = ens.load_ensemble(copy, geo=GEO)
+    assert np.abs(changed.members[0].u - first.members[0].u).max() > 1e-6
+
+
 def test_mission_file_reads_an_ensemble_either_way_and_writes_it_back(ensemble_file, tmp_path):
     d, path = ensemble_file
     m1 = loads_mission(MISSION.format(robust='robust = "mean"', current=f'file = "{path}"'))

@@ -64,7 +64,7 @@ class Ensemble:
         """The ensemble mean field (:func:`ensemble_mean`), built once."""
         if self._mean is None:
             self._mean = ensemble_mean(self.members, source=f"mean of {self.source}")
-            self._mean.file_keys = self.file_keys
+        self._mean.file_keys = self.file_keys
         return self._mean
 
     def currents(self):
@@ -140,9 +140,128 @@ def _netcdf_dims_at(path, mtime_ns, size):
 
 def _netcdf_dims(path):
     """The dimensions of a NetCDF file, read once per version of the file (a mission file's loader asks
-    before it reads the ensemble)."""
+    before it reads the ensemble), and kept in the read cache (:func:`_cache_file`)."""
+    import json
+
     st = os.stat(path)
-    return _netcdf_dims_at(os.path.abspath(path), st.st_mtime_ns, st.st_size)
+    cached = _cache_file(path, "dims", ())
+    if cached is not None and os.path.exists(cached):
+        try:
+            with open(cached) as fh:
+                return tuple(json.load(fh))
+        except (OSError, ValueError):
+            pass
+    dims = _netcdf_dims_at(os.path.abspath(path), st.st_mtime_ns, st.st_size)
+    if cached is not None:
+        _write_atomic(cached, lambda fh: fh.write(json.dumps(list(dims)).encode()))
+    return dims
+
+
+# -- the read cache: an ensemble file read once, its members, mean and splines kept on disk -----------
+#: The read cache's folder, beside the executables' (``PRONTO_JAX_CACHE``): a second process reads
+#: an ensemble file's members, their mean and the fitted splines from one ``.npz`` instead of opening
+#: the NetCDF (xarray, pandas), filling the land, computing the signed distance and fitting
+#: (scipy) again.  An entry is keyed by the file's path, modification time and size, the reading
+#: arguments, and the code that reads and fits (this module, :mod:`~pronto_jax.ocean.fields`, the
+#: numpy and scipy versions).
+CACHE_SUBDIR = "pronto-ensembles"
+CACHE_FORMAT = 1
+
+
+@functools.lru_cache(maxsize=1)
+def _code_digest():
+    import hashlib
+
+    import scipy
+
+    h = hashlib.sha256(f"{CACHE_FORMAT}|{np.__version__}|{scipy.__version__}".encode())
+    for mod in (fields.__file__, __file__):
+        with open(mod, "rb") as fh:
+            h.update(fh.read())
+    return h.hexdigest()
+
+
+def _cache_file(path, kind, args):
+    """The read cache's file for ``kind`` ("dims", "ensemble") of ``path`` read with ``args``, or None
+    (caching off: no persistent cache folder)."""
+    import hashlib
+
+    from pronto_jax.runtime import exec_cache
+
+    root = exec_cache.cache_dir()
+    if root is None:
+        return None
+    st = os.stat(path)
+    key = repr((kind, os.path.abspath(path), st.st_mtime_ns, st.st_size, args, _code_digest()))
+    ext = ".json" if kind == "dims" else ".npz"
+    return os.path.join(os.path.dirname(root), CACHE_SUBDIR, hashlib.sha256(key.encode()).hexdigest() + ext)
+
+
+def _write_atomic(target, write):
+    try:
+        os.makedirs(os.path.dirname(target), exist_ok=True)
+        tmp = f"{target}.{os.getpid()}.tmp"
+        with open(tmp, "wb") as fh:
+            write(fh)
+        os.replace(tmp, target)
+    except OSError:  # a read-only or full cache folder: no caching
+        pass
+
+
+_FIELD_ARRAYS = ("x", "y", "t", "u", "v", "land", "sdf", "lat", "lon")
+
+
+def _save_ensemble(target, e: Ensemble, dim):
+    """Write the members, the mean (each with its splines fitted) of ``e`` to ``target`` (.npz)."""
+    _fit_members(e.members)
+    fields_ = list(e.members) + [e.mean]
+    out = dict(dim=np.array(dim), count=np.array(len(e.members)))
+    for k, f in enumerate(fields_):
+        p = f.params()
+        for name in _FIELD_ARRAYS:
+            a = getattr(f, name)
+            if a is not None:
+                out[f"{k}.{name}"] = np.asarray(a)
+        out[f"{k}.D"] = np.asarray(p.uv.D)
+        if p.sdf is not None:
+            out[f"{k}.sdf_D"] = np.asarray(p.sdf.D)
+        out[f"{k}.meta"] = np.array([f.source, f.time_origin or "", "1" if f.steady else "0",
+                                     "1" if f.time_origin is not None else "0"])
+
+    def write(fh):
+        np.savez(fh, **out)
+
+    _write_atomic(target, write)
+
+
+def _load_cached(target, path):
+    """The ensemble kept at ``target``, or None (absent or unreadable)."""
+    try:
+        with np.load(target, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except Exception:  # absent, truncated, another format: read the file again
+        return None
+    try:
+        count = int(data["count"])
+        made = []
+        for k in range(count + 1):
+            source, origin, steady, has_origin = (str(v) for v in data[f"{k}.meta"])
+            arr = {n: data.get(f"{k}.{n}") for n in _FIELD_ARRAYS}
+            f = OceanField(arr["x"], arr["y"], arr["t"], arr["u"], arr["v"], arr["land"].astype(bool), arr["sdf"],
+                           source=source, lat=arr["lat"], lon=arr["lon"],
+                           time_origin=origin if has_origin == "1" else None, steady=steady == "1")
+            axes3 = [jnp.asarray(a) for a in (f.x, f.y, f.t)]
+            uv = fields.CubicGrid(axes3, jnp.asarray(data[f"{k}.D"]))
+            sdf = None
+            if f"{k}.sdf_D" in data:
+                sdf = fields.CubicGrid([jnp.asarray(f.x), jnp.asarray(f.y)], jnp.asarray(data[f"{k}.sdf_D"]))
+            f._params = fields.GridParams(uv, sdf, f)
+            made.append(f)
+        e = Ensemble(tuple(made[:count]), source=path)
+        e._mean = made[count]
+        return e
+    except (KeyError, ValueError):
+        return None
 
 
 def _member_dim(path, dims, ensemble_dim):
@@ -166,6 +285,13 @@ def load_ensemble(paths, *, ensemble_dim: Optional[str] = None, u: Optional[str]
         path = os.fspath(paths)
         if not os.path.exists(path):
             raise FieldFileError(path, "no such file")
+        cached = None
+        if not path.lower().endswith(".npz"):
+            args = (ensemble_dim, u, v, depth, time_origin, None if geo is None else geo.origin)
+            cached = _cache_file(path, "ensemble", args)
+            e = None if cached is None else _load_cached(cached, path)
+            if e is not None:
+                return e
         if path.lower().endswith(".npz"):
             member_dim_of(path, ensemble_dim)  # refuses ensemble_dim
         ds = fields._open_netcdf(path) if not path.lower().endswith(".npz") else None
@@ -184,9 +310,12 @@ def load_ensemble(paths, *, ensemble_dim: Optional[str] = None, u: Optional[str]
             if ds is not None:
                 ds.close()
         try:
-            return Ensemble(tuple(members), source=path)
+            e = Ensemble(tuple(members), source=path)
         except ValueError as err:
             raise FieldFileError(path, str(err)) from None
+        if cached is not None:
+            _save_ensemble(cached, e, dim)
+        return e
     paths = [os.fspath(p) for p in paths]
     if len(paths) < 2:
         raise FieldFileError(paths[0] if paths else "files", "an ensemble needs at least 2 member files")
