@@ -147,3 +147,49 @@ def test_mission_solve_is_the_same_with_and_without_blocks(two_vehicles):
     assert int(a.iterations) == int(b.iterations)
     assert abs(float(a.cost) - float(b.cost)) <= 1e-10 * abs(float(b.cost))
     np.testing.assert_allclose(a.u, b.u, rtol=1e-6, atol=1e-8)
+
+
+# -- the regulator's sweep block by block ----------------------------------------------------------
+def _block_regulator_data(seed=0, V=3, nx=4, nu=2, N=7):
+    """Random block-diagonal ``A``, ``B`` and regulator weights on permuted blocks (issue 30)."""
+    rng = np.random.default_rng(seed)
+    n, m = V * nx, V * nu
+    px, pu = rng.permutation(n), rng.permutation(m)
+    blocks = tuple((tuple(int(i) for i in px[b * nx:(b + 1) * nx]), tuple(int(j) for j in pu[b * nu:(b + 1) * nu]))
+                   for b in range(V))
+    A, B = np.zeros((N, n, n)), np.zeros((N, n, m))
+    Q, R, P1 = np.zeros((n, n)), np.zeros((m, m)), np.zeros((n, n))
+    for xs, us in blocks:
+        ix = np.ix_(xs, xs)
+        A[(slice(None),) + ix] = np.eye(nx) + 0.3 * rng.normal(size=(N, nx, nx))
+        B[(slice(None),) + np.ix_(xs, us)] = rng.normal(size=(N, nx, nu))
+        for W, idx, k in ((Q, ix, nx), (P1, ix, nx), (R, np.ix_(us, us), nu)):
+            M = rng.normal(size=(k, k))
+            W[idx] = M @ M.T + np.eye(k)
+    return blocks, A, B, Q, R, P1, rng.normal(size=(N, n)), rng.normal(size=(N, m)), rng.normal(size=n)
+
+
+def test_block_regulator_equals_the_dense_sweep():
+    from pronto_jax.core import regulator as reg
+    blocks, A, B, Q, R, P1, hlx, hlu, mx = _block_regulator_data()
+    assert reg.weight_blocks(blocks, Q, R, P1) == blocks
+    K0, q0 = reg.regulator_and_costate(A, B, hlx, hlu, mx, Q, R, P1)
+    K1, q1 = reg.regulator_and_costate(A, B, hlx, hlu, mx, Q, R, P1, blocks=blocks)
+    np.testing.assert_allclose(K1, K0, rtol=0, atol=1e-12 * np.max(np.abs(K0)))
+    np.testing.assert_allclose(q1, q0, rtol=0, atol=1e-12 * np.max(np.abs(q0)))
+    # a weight coupling two blocks, blocks of unequal sizes, or one block: the dense sweep
+    Q2 = Q.copy()
+    a, b = blocks[0][0][0], blocks[1][0][0]
+    Q2[a, b] = Q2[b, a] = 0.1
+    assert reg.weight_blocks(blocks, Q2, R, P1) is None
+    uneven = (blocks[0][0] + blocks[1][0][:1], blocks[0][1]), (blocks[1][0][1:], blocks[1][1]), blocks[2]
+    assert reg.weight_blocks(uneven, Q, R, P1) is None
+    assert reg.weight_blocks(blocks[:1], Q, R, P1) is None and reg.weight_blocks(None, Q, R, P1) is None
+
+
+def test_a_fleet_solve_takes_the_block_regulator(two_vehicles):
+    from pronto_jax.core import solver
+    _, prob, g, opts = two_vehicles
+    cfg = solver._prepare(prob, g, opts)[3]
+    assert cfg.reg_blocks == prob.separable
+    assert solver._prepare(prob.replace(separable=None), g, opts)[3].reg_blocks is None

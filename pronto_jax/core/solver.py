@@ -48,6 +48,7 @@ from pronto_jax.core.linesearch import LineSearchResult, armijo
 from pronto_jax.core.options import Options
 from pronto_jax.core.problem import Problem
 from pronto_jax.core.projection import project
+from pronto_jax.core import regulator
 from pronto_jax.core.regulator import regulator_and_costate
 from pronto_jax.core.solution import History, Solution, Status
 
@@ -67,6 +68,7 @@ class _Config(NamedTuple):
     from_curve: bool  # the guess is a curve (x, u) to project, not inputs to roll out
     hockey: tuple  # per constraint: through the hockey stick
     polish: bool  # Options.polish_tol is set (off: the loop holds no polish test at all)
+    reg_blocks: Optional[tuple] = None  # the regulator's blocks (regulator.weight_blocks), None: dense
 
 
 class _Data(NamedTuple):
@@ -167,12 +169,13 @@ class FirstOrder(NamedTuple):
     mx: jax.Array  # the barrier's first-order terms (:func:`pronto_jax.core.derivatives.gradients`)
 
 
-def first_order_data(d: Discretization, x, u, eps, delta, Qr, Rr, Pr1) -> FirstOrder:
-    """Linearisation, gradients, regulator and costate at ``(x, u)`` (any curve)."""
+def first_order_data(d: Discretization, x, u, eps, delta, Qr, Rr, Pr1, blocks=None) -> FirstOrder:
+    """Linearisation, gradients, regulator and costate at ``(x, u)`` (any curve); ``blocks``
+    (static): the regulator's sweep block by block (:func:`regulator.weight_blocks`)."""
     h = d.h
     A, B, stages = derivatives.linearize(d, x, u)
     hlx, hlu, mx = derivatives.gradients(d, x, u, eps, delta)
-    K, q_next = regulator_and_costate(A, B, hlx, hlu, mx, h * Qr, h * Rr, Pr1)
+    K, q_next = regulator_and_costate(A, B, hlx, hlu, mx, h * Qr, h * Rr, Pr1, blocks=blocks)
     return FirstOrder(K, q_next, A, B, stages, hlx, hlu, mx)
 
 
@@ -200,7 +203,7 @@ def _regulator_pass(c: _Solve, s: _LoopState, eps, delta, projecting):
     Projecting an inputs guess, ``K`` is 0: its open-loop rollout.
     """
     data = c.data
-    first = first_order_data(c.d, s.x, s.u, eps, delta, data.Q_r, data.R_r, data.P_r1)
+    first = first_order_data(c.d, s.x, s.u, eps, delta, data.Q_r, data.R_r, data.P_r1, blocks=c.cfg.reg_blocks)
     K = first.K
     if not c.cfg.from_curve:
         K = jnp.where(projecting, 0.0, K)
@@ -566,8 +569,10 @@ def _prepare(problem: Problem, guess, options: Optional[Options]):
         theta0=free.initial_theta(problem) if problem.free is not None else jnp.zeros((0,)),
     )
     hockey = tuple(bool(b) for b in problem.hockey_mask(k)) if k else ()
+    blocks = regulator.weight_blocks(problem.separable, options.weight("Q_r", n), options.weight("R_r", m),
+                                     options.weight("P_r1", n))
     cfg = _Config(int(options.max_iter), int(options.max_backtracks), len(eps),
-                  options.integrator, bool(from_curve), hockey, options.polish_tol is not None)
+                  options.integrator, bool(from_curve), hockey, options.polish_tol is not None, blocks)
     return alpha, mu, data, cfg
 
 
