@@ -407,7 +407,8 @@ class _Sweep:
     coarse solve, the full-grid solve from it, the verification) once that is compiled, in this
     process or on disk (``pronto-jax warmup``; ``coarse=True`` always, ``False`` never), and
     until then the full-grid solve from each guess and the verification: a first run compiles
-    two programs instead of three (Example 3's time to plan: 15 s with the chain).  Every start
+    two programs instead of three (Example 3's time to plan: 15 s with the chain); a sweep whose
+    starts' full-grid work reaches :data:`COARSE_SWEEP_WORK` (a fleet's) takes the chain at once.  Every start
     is solved by the one first executable; the cheapest class is polished on the full grid (with
     the chain) and verified (:meth:`polish`); another class only when its cost is within
     :data:`POLISH_MARGIN` of the best, or when the best class's polishes all fail.  ``objective = "time"``: every start with its own T free
@@ -863,7 +864,8 @@ def solve_energy(mission: Mission, T: Optional[float] = None, *, starts=None, x0
     verified; when its polish fails, the class's next start, then its coarse plan with the
     barrier restarted, before a costlier class (the message says so).  ``"vmap"``: one batched
     program (``coarse``, ``polish``: its coarse factor and how many it polishes).  In ``"loop"``
-    mode ``coarse`` None takes the coarse grid once its programs are compiled, ``True`` or a
+    mode ``coarse`` None takes the coarse grid once its programs are compiled or where the starts'
+    work reaches :data:`COARSE_SWEEP_WORK`, ``True`` or a
     factor above 1 always, ``1`` or ``False`` never.  With one
     start, or nothing to choose, this is :func:`plan.solve_energy`.  When no plan is valid the
     default guess is solved on its own as :func:`plan.solve_energy` would, and the better kept.
