@@ -329,6 +329,26 @@ def circle(V=6, radius=15.0):
     return Mission(vehicles=tuple(vs), T=40.0, vehicle_distance=3.0, name=f"circle{V}")
 
 
+def test_a_fleets_sweep_takes_the_coarse_grid_before_its_programs_are_compiled(monkeypatch):
+    """The circle's 8 starts on 500 steps of 36 states (work 8 * 500 * 36**3 = 1.9e8) take the coarse
+    chain even with nothing compiled (issue 30: 54 s -> 16 s on a second run); Example 2's starts
+    (one vehicle) keep the full grid until the chain is compiled.  Nothing is compiled here."""
+    from pronto_jax.app import examples
+    from pronto_jax.missions import multistart, plan
+
+    monkeypatch.setattr(plan, "start_single", lambda programs: [None] * len(programs))
+    monkeypatch.setattr(plan, "coarse_ready", lambda chain: False)
+    m = circle()
+    sw = multistart._Sweep(m, 8, None, None, "energy", T=m.T)
+    work = len(sw.starts) * m.N * (6 * 6) ** 3
+    assert work >= multistart.COARSE_SWEEP_WORK and sw.c == build.coarse_factor(m, T=m.T) > 1
+    assert len(sw.programs) == 3 and sw.coarse_problem.N == m.N // sw.c
+    one = examples.get("example2")
+    sw1 = multistart._Sweep(one, 8, None, None, "energy", T=one.T)
+    assert len(sw1.starts) * one.N * 6 ** 3 < multistart.COARSE_SWEEP_WORK
+    assert build.coarse_factor(one, T=one.T) > 1 and sw1.c == 1 and len(sw1.programs) == 2  # it has a coarse grid
+
+
 @pytest.mark.slow
 def test_six_vehicles_swap_places_on_a_circle():
     res = solve_mission(circle())
