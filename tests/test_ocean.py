@@ -325,6 +325,19 @@ def test_cubic_grid_is_interpaxs_spline(steady):
     assert isinstance(mine.host(q[:, 0], q[:, 1], q[:, 2]), np.ndarray)
 
 
+def test_linear_host_is_scipys_regular_grid_interpolator():
+    from scipy.interpolate import RegularGridInterpolator
+
+    rng = np.random.default_rng(4)
+    x, y = np.cumsum(rng.uniform(1.0, 5.0, 8)), np.cumsum(rng.uniform(1.0, 5.0, 6))
+    f = rng.normal(size=(8, 6))
+    q = np.stack([rng.uniform(x[0] - 6, x[-1] + 6, 200), rng.uniform(y[0] - 6, y[-1] + 6, 200)], axis=1)
+    q[:8] = np.stack([x, np.resize(y, 8)], axis=1)  # on the knots too
+    want = RegularGridInterpolator((x, y), f, bounds_error=False, fill_value=None)(q)
+    np.testing.assert_allclose(ocean.linear_host(x, y, f)(q), want, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ocean.linear_host(x, y, f)(q.reshape(20, 10, 2)), want.reshape(20, 10), atol=1e-12)
+
+
 def test_current_at_evaluates_a_gridded_current_on_the_host_as_jax_does():
     from pronto_jax.ocean.values import current_at
 

@@ -506,9 +506,9 @@ def _land_offsets(mission: Mission, starts, goals, paths, s, bumps):
     field = mission.current.field
     if field is None or not field.has_land:
         return
-    from scipy.interpolate import RegularGridInterpolator
+    from pronto_jax.ocean.fields import linear_host
 
-    sdf = RegularGridInterpolator((field.x, field.y), field.sdf, bounds_error=False, fill_value=None)
+    sdf = linear_host(field.x, field.y, field.sdf)  # scipy's RegularGridInterpolator, linear, extrapolating
     need = mission.land_safety + 2.0
     for i in range(len(bumps)):
         d = goals[i, :2] - starts[i, :2]

@@ -523,9 +523,9 @@ def route_classes(mission: Mission):
     field = mission.current.field
     if field is None or not field.has_land:
         return [("default", None)]
-    from scipy.interpolate import RegularGridInterpolator
+    from pronto_jax.ocean.fields import linear_host
 
-    sdf = RegularGridInterpolator((field.x, field.y), field.sdf, bounds_error=False, fill_value=None)
+    sdf = linear_host(field.x, field.y, field.sdf)  # as build.lateral_offsets interpolates it
     s = np.linspace(0.0, 1.0, 201)
     default = build.lateral_offsets(mission)
     flips = []  # per vehicle crossing land: (i, its default bumps with the land bump on the other side)

@@ -353,20 +353,42 @@ class OceanField:
     def distance_to_land(self, x, y) -> float:
         """The interpolated signed distance to land (m) at one point; +inf without land.
 
-        On the host, with scipy's interpolating bicubic spline (FITPACK with s = 0: the same
-        not-a-knot tensor-product spline as :func:`land_distance`, without a JAX compile)."""
+        On the host, the spline of :func:`land_distance` (the constraint's own) evaluated in numpy
+        (:meth:`CubicGrid.host`): no JAX compile, and no spline fitted again where the field's
+        data are already fitted (:meth:`params`, or a read cache's)."""
         if self.sdf is None:
             return math.inf
-        if getattr(self, "_sdf_host", None) is None:
-            from scipy.interpolate import RectBivariateSpline
-
-            k = (min(3, self.x.size - 1), min(3, self.y.size - 1))
-            self._sdf_host = RectBivariateSpline(self.x, self.y, self.sdf, kx=k[0], ky=k[1], s=0)
-        return float(self._sdf_host(x, y)[0, 0])
+        if self._params is not None:
+            spline = self._params.sdf
+        else:
+            if getattr(self, "_sdf_host", None) is None:
+                self._sdf_host = CubicGrid.fit((self.x, self.y), self.sdf)
+            spline = self._sdf_host
+        return float(spline.host(np.array([float(x)]), np.array([float(y)]))[0])
 
     def speed_range(self):
         s = np.hypot(self.u, self.v)
         return float(s.min()), float(s.max())
+
+
+def linear_host(x, y, values):
+    """The bilinear interpolant of ``values (nx, ny)`` on the axes ``x``, ``y``, extrapolated linearly
+    beyond them, in numpy: ``at(points (..., 2)) -> (...)``; scipy's
+    ``RegularGridInterpolator((x, y), values, bounds_error=False, fill_value=None)`` without importing
+    scipy.interpolate (about a second of a process's start on a loaded machine)."""
+    x, y, f = (np.asarray(a, dtype=float) for a in (x, y, values))
+
+    def at(points):
+        q = np.asarray(points, dtype=float)
+        px, py = q[..., 0], q[..., 1]
+        i = np.clip(np.searchsorted(x, px, side="right") - 1, 0, x.size - 2)
+        j = np.clip(np.searchsorted(y, py, side="right") - 1, 0, y.size - 2)
+        tx = (px - x[i]) / (x[i + 1] - x[i])
+        ty = (py - y[j]) / (y[j + 1] - y[j])
+        return ((1 - tx) * (1 - ty) * f[i, j] + tx * (1 - ty) * f[i + 1, j]
+                + (1 - tx) * ty * f[i, j + 1] + tx * ty * f[i + 1, j + 1])
+
+    return at
 
 
 def _strictly_increasing(a):
