@@ -279,7 +279,7 @@ def test_map_of_a_gridded_current(uniform_pair, tmp_path):
 
 
 def test_host_land_distance_is_the_jax_spline():
-    """The host check (scipy, FITPACK s = 0) and the constraint's spline (interpax cubic2) agree."""
+    """The host check (OceanField.distance_to_land: the spline in numpy) and the constraint's JAX spline agree."""
     from pronto_jax.missions.file import load_mission
 
     field = load_mission(os.path.join(os.path.dirname(__file__), "..", "missions", "ocean_gyre.toml")).current.field
