@@ -150,6 +150,95 @@ def test_theta_gradient_and_step_derivatives_match_finite_differences():
     np.testing.assert_allclose(jnp.sum(terms.Wtt, axis=0) + terms.WN[2:, 2:], Htot, rtol=1e-8, atol=1e-10)
 
 
+def _composed_theta_terms(prob, disc, x, u, theta, q_next, eps, delta):
+    """The θ terms by differentiating the composed RK step and running cost (JVPs of the
+    gradient of ``φ_k = h L_k + q_{k+1}ᵀ F_k``): the reference for the stage-wise derivatives."""
+    N, p = u.shape[0], theta.shape[0]
+    tau = jnp.arange(N) / N
+
+    def phi(xk, uk, th, tk, qk):
+        pt, d = free.with_theta(prob, th), disc(th)
+        t = tk * pt.T
+        return d.h * d.running(xk, uk, t, eps, delta) + qk @ d.step(xk, uk, t)
+
+    def F(xk, uk, th, tk):
+        pt, d = free.with_theta(prob, th), disc(th)
+        return d.step(xk, uk, tk * pt.T)
+
+    def per_step(xk, uk, tk, qk):
+        C = jax.jacfwd(lambda th: F(xk, uk, th, tk))(theta)
+        g = jax.grad(phi, argnums=(0, 1, 2))
+        Hz, Ht = [], []
+        for e in jnp.eye(p):
+            (_, _, gt), (hx, hu, ht) = jax.jvp(lambda th: g(xk, uk, th, tk, qk), (theta,), (e,))
+            Hz.append(jnp.concatenate([hx, hu])), Ht.append(ht)
+        gt = jax.grad(phi, argnums=2)(xk, uk, theta, tk, qk)
+        return C, jnp.stack(Hz, 1), jnp.stack(Ht, 1), gt - C.T @ qk
+
+    return jax.vmap(per_step)(x[:-1], u, tau, q_next)
+
+
+@pytest.mark.parametrize("integrator", ["rk4", "heun", "euler", "tsit5"])
+def test_stage_wise_theta_terms_equal_the_composed_step_derivatives(integrator):
+    """C = ∂F/∂θ, ∂_θ∇_{(x,u)}φ, ∂²_θ φ and ∂_θ(hL), taken stage by stage, equal JAX's
+    derivatives of the composed step (θ in the time grid, the step and a params leaf)."""
+    prob = _time_varying_problem()
+    x, u, theta = _point(prob, 3)
+    eps, delta = 1e-2, 1e-2
+    disc = lambda th: discretization(free.with_theta(prob, th), integrator)  # noqa: E731
+    q_next = jax.random.normal(jax.random.PRNGKey(7), (u.shape[0], x.shape[1]))
+    terms = jax.jit(lambda x, u, th, q: free.theta_terms(prob, disc, x, u, th, q, eps, delta))(x, u, theta, q_next)
+    C, Wzt, Wtt, hlt = jax.jit(lambda x, u, th, q: _composed_theta_terms(prob, disc, x, u, th, q, eps, delta))(
+        x, u, theta, q_next)
+    for got, want in ((terms.C, C), (terms.Wzt, Wzt), (terms.Wtt, Wtt), (terms.hlt, hlt)):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-10, atol=1e-12)
+    first = free.theta_terms(prob, disc, x, u, theta, q_next, eps, delta, hessian=False)
+    np.testing.assert_allclose(np.asarray(first.C), np.asarray(C), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(first.hlt), np.asarray(hlt), rtol=1e-10, atol=1e-12)
+    # with the solver's own stages (its stage states and f_z): the same terms
+    stages = derivatives.linearize(disc(theta), x, u).stages
+    given = jax.jit(lambda x, u, th, q, st: free.theta_terms(prob, disc, x, u, th, q, eps, delta, stages=st))(
+        x, u, theta, q_next, stages)
+    for got, want in ((given.C, C), (given.Wzt, Wzt), (given.Wtt, Wtt), (given.hlt, hlt)):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-10, atol=1e-12)
+
+
+def test_stage_wise_theta_terms_from_block_form_stages():
+    """Two stacked copies of the time-varying system declared separable: the solver's
+    linearization holds its stages block by block, and the θ terms from them equal the composed
+    step's derivatives."""
+    base = _time_varying_problem()
+
+    def f(x, u, t, p):
+        return jnp.concatenate([base.dynamics(x[:2], u[:1], t, p), 1.5 * base.dynamics(x[2:], u[1:], t, p)])
+
+    def l(x, u, t, p):
+        return base.running_cost(x[:2], u[:1], t, p) + base.running_cost(x[2:], u[1:], t, p) + 0.05 * x[0] * x[2]
+
+    def m(x, p):
+        return base.terminal_cost(x[:2], p) + base.terminal_cost(x[2:], p)
+
+    prob = pj.Problem(f, l, m, jnp.array([0.1, 0.0, -0.1, 0.2]), 2.5, 12, {"a": 0.3}, n_inputs=2,
+                      free={"T": (1.0, 5.0), "a": (-1.0, 1.0)}, separable=(((0, 1), (0,)), ((2, 3), (1,))))
+    rng = np.random.default_rng(4)
+    u = jnp.asarray(0.3 * rng.standard_normal((prob.N, 2)))
+    from pronto_jax.core.projection import rollout
+    d0 = discretization(prob)
+    x = rollout(d0.step, prob.x0, u, d0.t)
+    theta = free.theta_of(prob)
+    eps, delta = 1e-2, 1e-2
+    disc = lambda th: discretization(free.with_theta(prob, th))  # noqa: E731
+    q_next = jax.random.normal(jax.random.PRNGKey(8), (prob.N, 4))
+    stages = derivatives.linearize(disc(theta), x, u).stages
+    assert stages.fz.ndim == 5  # (N, s, blocks, NX, W): the block form
+    given = jax.jit(lambda x, u, th, q, st: free.theta_terms(prob, disc, x, u, th, q, eps, delta, stages=st))(
+        x, u, theta, q_next, stages)
+    C, Wzt, Wtt, hlt = jax.jit(lambda x, u, th, q: _composed_theta_terms(prob, disc, x, u, th, q, eps, delta))(
+        x, u, theta, q_next)
+    for got, want in ((given.C, C), (given.Wzt, Wzt), (given.Wtt, Wtt), (given.hlt, hlt)):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-10, atol=1e-12)
+
+
 def test_augmented_lq_matches_dense_kkt_solve():
     """δθ and (z, v) of the augmented sweep = the minimiser of the same quadratic model, solved densely."""
     prob = _time_varying_problem()

@@ -50,6 +50,7 @@ class Discretization(NamedTuple):
     terminal_cost: Callable  # m̃(x, eps, delta): m + ε Σ β_δ(g) (terminal constraints) + b(θ) (free θ bounds)
     running_grad: Callable  # (x, u, t_k, eps, delta) -> (∇ₓL, ∇ᵤL)
     running_hessian: Callable  # (xu, t_k, eps, delta) -> ∇²_{(x,u)}(h L)
+    tableau: Optional[discretize.Tableau] = None  # the RK step's (for the θ derivatives, stage by stage)
 
 
 class _ByValue:
@@ -171,7 +172,7 @@ def discretization(problem: Problem, integrator="rk4", hockey=()) -> Discretizat
 
     raw = None if c is None else (lambda x, u, tk: c(x, u, tk, p))
     return Discretization(t, h, step, running, terminal, cost, raw, linearize_at, weighted_hessian_at, raw_cost,
-                          terminal_cost, running_grad, running_hessian_at)
+                          terminal_cost, running_grad, running_hessian_at, tab)
 
 
 class Linearization(NamedTuple):

@@ -40,8 +40,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pronto_jax.core import discretize
 from pronto_jax.core.descent import (SHIFT_MAX, SHIFT_MIN, DirectionKind, first_usable, lq_backward, lq_forward, tier)
-from pronto_jax.core.linalg import cho_solve, cholesky, mv, sym, tmv
+from pronto_jax.core.linalg import cho_solve, cholesky, mv, sym
 
 #: Relative distance from a bound where the initial θ is moved to (if given on or past it).
 INTERIOR = 1e-3
@@ -178,32 +179,118 @@ def step_functions(problem, disc: Callable, eps, delta):
     return phi, F, mtil
 
 
-def theta_terms(problem, disc, x, u, theta, q_next, eps, delta, hessian=True) -> ThetaTerms:
+def theta_terms(problem, disc, x, u, theta, q_next, eps, delta, hessian=True, stages=None) -> ThetaTerms:
     """:class:`ThetaTerms` at ``(x, u, θ)`` with the regulator's costates ``q_{k+1}`` (N, n).
 
     ``hessian=False``: only ``C``, ``hlt``, ``mx``, ``mt`` (``Wzt``, ``Wtt``, ``WN`` None).
-    """
-    N, n = u.shape[0], x.shape[-1]
-    p = theta.shape[0]
-    tau = jnp.arange(N, dtype=x.dtype) / N
-    phi, F, mtil = step_functions(problem, disc, eps, delta)
-    eye = jnp.eye(p, dtype=x.dtype)
+    ``stages``: the solver's linearization at ``(x, u, θ)`` (:class:`pronto_jax.core.discretize.Stages`
+    for every step, block-form where ``problem.separable``): its stage states and ``f_z`` are
+    used, so that only the θ columns of the stage Jacobians are computed here; without it they
+    are computed too.
 
-    def per_step(xk, uk, tk, qk):
-        C = jax.vmap(lambda e: jax.jvp(lambda th: F(xk, uk, th, tk), (theta,), (e,))[1], out_axes=1)(eye)
+    The step's θ derivatives are taken stage by stage, as :func:`pronto_jax.core.discretize.rk_linearize`
+    and ``rk_weighted_hessian`` take its (x, u) ones, never through the composed step: with
+    ``g_i(y) = h(θ) f(X, u, t_k(θ) + c_i h(θ); θ)`` at ``y_i = (X_i, u, θ)`` (``θ`` an input held
+    over the step, like ``u``), ``X_i = x + Σ_j a_ij g_j``, ``F = x + Σ_i b_i g_i``:
+
+    - ``D_i = ∂X_i/∂w`` (``w = (x, u, θ)``) by the chain rule over the stages from the Jacobians
+      ``G_i = ∂g_i/∂y`` (one ``vmap`` over the stages: one copy of the Jacobian of ``f`` in the
+      program), and ``C = ∂F/∂θ`` from them;
+    - ``∇²_w(qᵀF)[:, θ] = Σ_i Y_iᵀ ∇²(μ_iᵀ g_i)(y_i) Y_i E_θ`` (``Y_i = ∂y_i/∂w``), with the stage
+      adjoints ``μ_i = b_i q + Σ_{j>i} a_ji ∂_X g_jᵀ μ_j``: ``p`` Hessian-vector products of
+      ``μ_iᵀ g_i`` at every stage, one ``vmap``;
+    - the running cost's ``∂_θ∇_{(x,u,θ)}(h L)`` by forward over reverse, as before.
+
+    Differentiating the composed step instead (its θ-JVP, and the JVP of its gradient) put
+    ``s`` chained copies of ``f``'s derivatives in the program: Example 1's free-time solve
+    compiled in twice the time.
+    """
+    N, n, m = u.shape[0], x.shape[-1], u.shape[-1]
+    p = theta.shape[0]
+    dt = x.dtype
+    tau = jnp.arange(N, dtype=dt) / N
+    _, _, mtil = step_functions(problem, disc, eps, delta)
+    tab = disc(theta).tableau
+    if tab is None:  # a discretization without its tableau (not the solver's): RK4
+        tab = discretize.tableau("rk4")
+    s = len(tab.b)
+    a, b, c = (np.asarray(v, dtype=float) for v in (tab.a, tab.b, tab.c))
+    f = problem.dynamics
+    W_ = n + m + p
+    eye = jnp.eye(W_, dtype=dt)
+    Ex, Eu, Et = eye[:n], eye[n:n + m], eye[n + m:]
+
+    def stage_fn(y, tk_tau, ci):
+        """``g(y) = h f(X, u, t_k + c_i h)`` at θ = y's last p entries."""
+        X, uu, th = y[:n], y[n:n + m], y[n + m:]
+        pt = with_theta(problem, th)
+        T = jnp.asarray(pt.T, dt)
+        h = T / N
+        return h * f(X, uu, tk_tau * T + ci * h, pt.params)
+
+    def running_fn(xk, uk, th, tk_tau):
+        pt, d = with_theta(problem, th), disc(th)
+        return d.h * d.running(xk, uk, tk_tau * pt.T, eps, delta)
+
+    cs = jnp.asarray(c, dt)
+    lay = None if stages is None else discretize._layout_for(problem.separable, n, m)
+
+    def theta_jacobian(yi, tk_tau, ci):  # ∂g/∂θ (n, p) at one stage
+        return jax.jacfwd(lambda th: stage_fn(jnp.concatenate([yi[:n + m], th]), tk_tau, ci))(yi[n + m:])
+
+    def per_step(xk, uk, tk_tau, qk, st):
+        if st is None:  # the stage states (values only), then the Jacobians of g at all of them: one vmap
+            Xs, gs = [], []
+            for i in range(s):
+                Xi = xk + sum(a[i, j] * gs[j] for j in range(i) if a[i, j] != 0.0)
+                Xs.append(Xi)
+                gs.append(stage_fn(jnp.concatenate([Xi, uk, theta]), tk_tau, c[i]))
+            ys = jnp.stack([jnp.concatenate([Xi, uk, theta]) for Xi in Xs])
+            G = jax.vmap(jax.jacfwd(stage_fn), (0, None, 0))(ys, tk_tau, cs)  # (s, n, W)
+        else:  # the solver's stage states and f_z (h f_z = ∂g/∂(x, u)); only the θ columns here
+            ys = jnp.concatenate([st.X, jnp.broadcast_to(uk, (s, m)), jnp.broadcast_to(theta, (s, p))], axis=1)
+            fz = st.fz if lay is None else jax.vmap(lambda fb: discretize._to_dense(fb, lay.dense_fz))(st.fz)
+            h = jnp.asarray(with_theta(problem, theta).T, dt) / N
+            G = jnp.concatenate([h * fz, jax.vmap(theta_jacobian, (0, None, 0))(ys, tk_tau, cs)], axis=2)
+        Y, GY = [], []
+        for i in range(s):
+            Di = Ex + sum(a[i, j] * GY[j] for j in range(i) if a[i, j] != 0.0)  # ∂X_i/∂w
+            Yi = jnp.concatenate([Di, Eu, Et], axis=0)  # (W, W) = ∂y_i/∂w
+            Y.append(Yi), GY.append(G[i] @ Yi)
+        dF = Ex + sum(b[i] * GY[i] for i in range(s) if b[i] != 0.0)
+        C = dF[:, n + m:]
         if not hessian:
-            gth = jax.grad(phi, argnums=2)(xk, uk, theta, tk, qk)
-            return C, None, None, gth - tmv(C, qk)
-        g = jax.grad(phi, argnums=(0, 1, 2))
+            return C, None, None, jax.grad(running_fn, argnums=2)(xk, uk, theta, tk_tau)
+        mus = [None] * s
+        for i in reversed(range(s)):
+            mu = b[i] * qk
+            for j in range(i + 1, s):
+                if a[j, i] != 0.0:
+                    mu = mu + a[j, i] * (G[j][:, :n].T @ mus[j])
+            mus[i] = mu
+        mu = jnp.stack(mus)
+        Ys = jnp.stack(Y)  # (s, W, W)
+        V = Ys[:, :, n + m:]  # (s, W, p): Y_i E_θ
+
+        def hvps(yi, ci, mui, Vi):
+            grad = jax.grad(lambda yy: mui @ stage_fn(yy, tk_tau, ci))
+            return jax.vmap(lambda v: jax.jvp(grad, (yi,), (v,))[1], in_axes=1, out_axes=1)(Vi)  # (W, p)
+
+        R = jax.vmap(hvps)(ys, cs, mu, V)  # (s, W, p)
+        HF = jnp.einsum("sab,sac->bc", Ys, R)  # (W, p): ∇²_w(qᵀF)[:, θ]
+        g = jax.grad(running_fn, argnums=(0, 1, 2))
 
         def col(e):
-            (gx, gu, gt), (hx, hu, ht) = jax.jvp(lambda th: g(xk, uk, th, tk, qk), (theta,), (e,))
+            (_, _, gt), (hx, hu, ht) = jax.jvp(lambda th: g(xk, uk, th, tk_tau), (theta,), (e,))
             return gt, jnp.concatenate([hx, hu]), ht
 
-        gt, Hz, Ht = jax.vmap(col, out_axes=(None, 1, 1))(eye)
-        return C, Hz, Ht, gt - tmv(C, qk)
+        gth_run, Hz, Ht = jax.vmap(col, out_axes=(None, 1, 1))(jnp.eye(p, dtype=dt))
+        return C, Hz + HF[:n + m], Ht + HF[n + m:], gth_run
 
-    C, Wzt, Wtt, hlt = jax.vmap(per_step)(x[:-1], u, tau, q_next)
+    if stages is None:
+        C, Wzt, Wtt, hlt = jax.vmap(lambda *a: per_step(*a, None))(x[:-1], u, tau, q_next)
+    else:
+        C, Wzt, Wtt, hlt = jax.vmap(per_step)(x[:-1], u, tau, q_next, stages)
     mx, mt = jax.grad(mtil, argnums=(0, 1))(x[-1], theta)
     WN = None
     if hessian:
@@ -314,7 +401,7 @@ def direction(problem, disc, d, x, u, theta, eps, delta, first, *, W, Wl, Q_r, R
     ``Q_r``, ``R_r``, ``P_r1`` the regulator's weights; ``mu`` the Levenberg-Marquardt shift.
     """
     from pronto_jax.core.descent import Direction
-    terms = theta_terms(problem, disc, x, u, theta, first.q_next, eps, delta)
+    terms = theta_terms(problem, disc, x, u, theta, first.q_next, eps, delta, stages=first.stages)
     fd, kind, mu_used = descent_direction(problem, first.A, first.B, W, Wl, terms, first.hlx, first.hlu,
                                           d.h * Q_r, d.h * R_r, P_r1, mu)
     return (Direction(fd.z, fd.v, fd.slope, fd.ok), fd.dtheta), kind, mu_used

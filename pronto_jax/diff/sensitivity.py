@@ -591,7 +591,7 @@ def _free_model(problem, x, u, theta, eps, delta, integrator, hockey, weights, h
     lam = jnp.concatenate([(hlx[0] + A[0].T @ q_next[0])[None], q_next])
     W = derivatives.newton_weights(d, x, u, eps, delta, stages, q_next)[0] if hessian else None
     disc = lambda th: discretization(free.with_theta(problem, th), integrator, hockey)  # noqa: E731
-    terms = free.theta_terms(problem, disc, x, u, theta, q_next, eps, delta, hessian=hessian)
+    terms = free.theta_terms(problem, disc, x, u, theta, q_next, eps, delta, hessian=hessian, stages=stages)
     return _FreeModel(A, B, W, lam), terms
 
 
