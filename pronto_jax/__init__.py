@@ -12,8 +12,10 @@ solver), :mod:`.diff` (derivatives of optima, batches), :mod:`.ocean`, :mod:`.ve
 :mod:`.missions`, :mod:`.app` (command line, figures, re-planning).
 """
 from pronto_jax.runtime.setup import FAST_COMPILE_FLAGS, configure, fast_compile as _fast_compile
+from pronto_jax.runtime.setup import single_thread_blas as _single_thread_blas
 
 _fast_compile()
+_single_thread_blas()
 
 import jax  # noqa: E402
 

@@ -89,3 +89,18 @@ def test_configure_refuses_a_cache_that_is_no_folder():
 
     with pytest.raises(ValueError, match="cache: expected True, False or a folder"):
         pronto_jax.configure(cache=5)
+
+
+_BLAS = "import os, pronto_jax; print(os.environ.get('OPENBLAS_NUM_THREADS'))"
+
+
+@pytest.mark.parametrize("user, expect", [(None, "1"), ("3", "3")])
+def test_import_gives_openblas_one_thread_unless_the_user_set_it(user, expect):
+    """JAX's CPU LAPACK calls (SciPy's OpenBLAS, loaded after the import) run one thread: the
+    sweeps' per-step factorisations gain nothing from more (issue 30: ten vehicles' LQ sweep 5x)."""
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if user is not None:
+        env["OPENBLAS_NUM_THREADS"] = user
+    out = subprocess.run([sys.executable, "-c", _BLAS], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == expect

@@ -5,7 +5,9 @@ computation:
 
 * ``jax_enable_x64`` (every array of a solve is float64);
 * :data:`FAST_COMPILE_FLAGS` added to ``XLA_FLAGS`` (:func:`fast_compile`): XLA reads its
-  flags once, when its CPU client starts, and they only change how long a compile takes.
+  flags once, when its CPU client starts, and they only change how long a compile takes;
+* one OpenBLAS thread for JAX's CPU LAPACK calls (:func:`single_thread_blas`) unless the user
+  set ``OPENBLAS_NUM_THREADS``.
 
 Everything else is :func:`configure`, which the applications call (``pronto-jax``,
 ``python -m pronto_jax.app.main``, ``pronto-bench``) and the mission layer calls before it
@@ -20,7 +22,7 @@ from __future__ import annotations
 import os
 import sys
 
-__all__ = ["FAST_COMPILE_FLAGS", "fast_compile", "enable_cache", "configure"]
+__all__ = ["FAST_COMPILE_FLAGS", "BLAS_THREADS", "fast_compile", "single_thread_blas", "enable_cache", "configure"]
 
 #: XLA flags for a shorter CPU compile, each with the same warm solve time (pronto-bench).
 FAST_COMPILE_FLAGS = (
@@ -31,6 +33,21 @@ FAST_COMPILE_FLAGS = (
 )
 
 _CONFIGURED = {"done": False, "cache": None}
+
+#: Threads of the OpenBLAS under JAX's CPU LAPACK calls (SciPy's, loaded at JAX's start): the
+#: solves call it for each step's small Cholesky factorisations and triangular solves (``linalg``:
+#: above a few inputs), where more threads only wait for each other: with OpenBLAS's default (one
+#: per core) the descent's LQ sweep of ten vehicles (n = 60, N = 250) took 153 ms of CPU, one
+#: thread 28 ms; sixteen vehicles 1851 ms and 115 ms (BENCHMARKS.md, issue 30).
+BLAS_THREADS = "1"
+
+
+def single_thread_blas() -> None:
+    """``OPENBLAS_NUM_THREADS`` = :data:`BLAS_THREADS` unless the user set it: OpenBLAS reads it
+    when it is loaded, so this takes effect only before SciPy's linear algebra is first imported
+    (``import pronto_jax`` calls it before it imports JAX); NumPy's own BLAS, if loaded before,
+    keeps its threads."""
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", BLAS_THREADS)
 
 
 def _off(value: str) -> bool:
