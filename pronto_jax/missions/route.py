@@ -166,7 +166,9 @@ def warp(t, p, n_passages):
     inside every RK step.  All ``a = 1`` gives ``φ(t) = t``, ``σ = 1``.
     """
     tau, v = _rate_nodes(p, n_passages)
-    scale = tau[-1] / _raw_warp(tau[-1], tau, v) * _time_scale(p)
+    # ∫_0^T of the rate: every segment whole (the trapezoid rule is exact on a linear rate)
+    whole = 0.5 * jnp.sum((tau[1:] - tau[:-1]) * (v[1:] + v[:-1]))
+    scale = tau[-1] / whole * _time_scale(p)
     return scale * _raw_warp(t, tau, v), scale * _rate(t, tau, v)
 
 
