@@ -14,12 +14,14 @@ constraints and the log barrier of the bounds of θ: ``b(θ) = −ε Σ_i log((�
 + log((hi_i − θ_i)/(hi_i − lo_i))`` at the solver's ε.
 
 Newton step.  θ is a constant extra state: ``z̃ = (z, δθ)``,
-``z̃_{k+1} = Ã_k z̃_k + B̃_k v_k`` with ``Ã_k = [[A_k, C_k], [0, I]]``, ``C_k = ∂F_k/∂θ``
-(one JVP per θ dimension), ``B̃_k = [B_k; 0]``.  The second-order weights of the
+``z̃_{k+1} = Ã_k z̃_k + B̃_k v_k`` with ``Ã_k = [[A_k, C_k], [0, I]]``, ``C_k = ∂F_k/∂θ``,
+``B̃_k = [B_k; 0]``.  The second-order weights of the
 PRONTO model ``∇²(h L_k + q_{k+1}ᵀ F_k)`` gain the cross terms ``∂_θ∇_{(x,u)}`` and
-``∂²_θ`` (one forward-over-reverse Hessian-vector product per θ dimension of the
-per-step function; the (x, u) block is the solver's own, block-wise for separable
-dynamics); the linear terms gain ``∂_θ(h L_k)`` and ``∂_θ m̃``.  The costate
+``∂²_θ`` (the (x, u) block is the solver's own, block-wise for separable dynamics); the
+linear terms gain ``∂_θ(h L_k)`` and ``∂_θ m̃``.  The step's θ terms are taken stage by
+stage, θ an input held over the step (:func:`theta_terms`): the θ columns of the stage
+Jacobians, the stage adjoints, and one Hessian-vector product per θ dimension at each stage;
+the running cost's by forward over reverse.  The costate
 ``q`` is the regulator's: the θ-row of the augmented system is ``θ_{k+1} = θ_k``,
 whose Hessian vanishes, and the augmented regulator's state gain equals the
 plain one (the θ column is never used: θ is the same on both sides of the
