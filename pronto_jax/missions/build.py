@@ -35,6 +35,7 @@ it.  ``PRONTO_JAX_PAD_OBSTACLES=0`` (or ``pad=False``) turns the padding off.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import os
@@ -502,36 +503,78 @@ def lateral_offsets(mission: Mission, starts=None, goals=None, T_ref=None):
 def _land_offsets(mission: Mission, starts, goals, paths, s, bumps):
     """Bumps that take a straight path crossing land (a gridded current's NaN cells) round it:
     the smallest bump, to either side, whose path keeps land_safety + 2 m off land (on a linear
-    interpolation of the signed distance; a guess needs no more)."""
+    interpolation of the signed distance; a guess needs no more).  Of :func:`land_crossings`,
+    the side of the smaller bump (ties: the narrower, then starboard)."""
+    for c in land_crossings(mission, starts, goals, paths=paths, s=s):
+        if c.default is not None:
+            bumps[c.i].append(c.bumps[c.default])
+
+
+@dataclasses.dataclass(frozen=True)
+class LandCrossing:
+    """Vehicle ``i``'s straight route crosses land: ``mark`` the point of the route deepest in it
+    (the class bits' reference, :func:`pronto_jax.missions.multistart._class_bits`), ``bumps``
+    side (+1 starboard, −1 port of the route) -> the smallest lateral bump ``(amplitude, s0, width)``
+    that takes the route round the land on that side, or None where none does (as far as a bump of
+    the route's length); ``default`` the side the default guess takes (the smaller bump), or None."""
+
+    i: int
+    mark: tuple
+    bumps: dict
+    default: Optional[int]
+
+
+#: The lateral bumps tried round land, as fractions of the route's length (smallest first), and widths.
+LAND_AMPLITUDES = tuple(np.linspace(0.05, 1.0, 40))
+LAND_WIDTHS = (0.2, 0.3)
+
+
+def land_side_bump(sdf, path, s, stbd, L, need, side):
+    """The smallest bump ``(amplitude, s0, width)`` (amplitudes :data:`LAND_AMPLITUDES` · L, then
+    widths :data:`LAND_WIDTHS`) that keeps ``path (n, 2)`` (a straight route at ``s``) ``need`` off
+    land on ``side`` (+1: to starboard ``stbd``), or None; with its search rank ``(amplitude index,
+    width index)`` as a second value."""
+    d = sdf(path)
+    s0 = float(np.clip(s[int(np.argmin(d))], 0.1, 0.9))
+    for a, amp in enumerate(LAND_AMPLITUDES):
+        for w, width in enumerate(LAND_WIDTHS):
+            g = np.exp(-0.5 * ((s - s0) / width) ** 2) * np.sin(np.pi * s)
+            if sdf(path + side * amp * L * g[:, None] * stbd[None, :]).min() >= need:
+                return (float(side * amp * L), s0, width), (a, w)
+    return None, None
+
+
+def land_crossings(mission: Mission, starts=None, goals=None, *, paths=None, s=None) -> list:
+    """The vehicles whose straight routes (``starts``, ``goals``: default the mission's) cross
+    land, with the bumps round it on each side (:class:`LandCrossing`); [] without land."""
     field = mission.current.field
     if field is None or not field.has_land:
-        return
+        return []
     from pronto_jax.ocean.fields import linear_host
 
+    starts = np.array([v.start for v in mission.vehicles], dtype=float) if starts is None else np.asarray(starts)
+    goals = np.array([v.goal for v in mission.vehicles], dtype=float) if goals is None else np.asarray(goals)
+    if s is None:
+        s = np.linspace(0.0, 1.0, 201)
+    if paths is None:
+        paths = starts[:, None, :2] + s[None, :, None] * (goals[:, None, :2] - starts[:, None, :2])
     sdf = linear_host(field.x, field.y, field.sdf)  # scipy's RegularGridInterpolator, linear, extrapolating
     need = mission.land_safety + 2.0
-    for i in range(len(bumps)):
+    out = []
+    for i in range(len(paths)):
         d = goals[i, :2] - starts[i, :2]
         L = float(np.linalg.norm(d))
-        if L < 1e-9 or sdf(paths[i]).min() >= need:
+        dist = sdf(paths[i])
+        if L < 1e-9 or dist.min() >= need:
             continue
         e = d / L
         stbd = np.array([-e[1], e[0]])
-        s0 = float(np.clip(s[int(np.argmin(sdf(paths[i])))], 0.1, 0.9))
-        found = None
-        for amp in np.linspace(0.05, 1.0, 40) * L:
-            for width in (0.2, 0.3):
-                g = np.exp(-0.5 * ((s - s0) / width) ** 2) * np.sin(np.pi * s)
-                for side in (1.0, -1.0):
-                    if sdf(paths[i] + side * amp * g[:, None] * stbd[None, :]).min() >= need:
-                        found = (side * amp, s0, width)
-                        break
-                if found:
-                    break
-            if found:
-                break
-        if found:
-            bumps[i].append(found)
+        found = {side: land_side_bump(sdf, paths[i], s, stbd, L, need, side) for side in (1, -1)}
+        ranked = sorted((rank + (n,), side) for n, (side, (_, rank)) in enumerate(found.items()) if rank is not None)
+        mark = tuple(float(v) for v in paths[i][int(np.argmin(dist))])
+        out.append(LandCrossing(i, mark, {side: b for side, (b, _) in found.items()},
+                                ranked[0][1] if ranked else None))
+    return out
 
 
 def guess(mission: Mission, T, *, x0=None, goals=None, bumps=None):

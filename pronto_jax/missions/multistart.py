@@ -10,7 +10,9 @@ above, into the stronger favourable current, costs 0.65 Wh.
 :func:`candidates` makes one guess per class — one *decision* per (vehicle,
 obstacle) whose safety circle comes within a corridor of the vehicle's straight
 route, two sides each; one per pair of vehicles whose straight routes meet, two
-ways of giving way each — with the default guess first, then the classes one
+ways of giving way each; one per vehicle whose straight route crosses land (a gridded current's
+NaN cells, :func:`build.land_crossings`), the two sides of the land, whose other side is tried
+alone (:data:`LAND_FLIPS_ALONE`) — with the default guess first, then the classes one
 decision away from it, then two, …, then wider swings of the same classes; capped
 at ``starts`` and padded to it (repeats of the default guess), so that a mission
 shape and ``starts`` make one compiled program whatever its geometry.
@@ -66,6 +68,13 @@ BUMP_WIDTH = 0.15
 #: ``starts`` leaves room).
 WIDER = (1.7, 2.5, 3.5)
 
+#: The other side of land is tried alone: a start flips one land decision (:class:`Decision`) and
+#: nothing else.  Every combination would multiply the starts by 2 per vehicle crossing land
+#: (missions/ocean_gyre.toml: 8 starts instead of 4, its plan the same 40.8489 Wh) and no quick cost
+#: ranks the sides: the roadmap's and the guesses' own energies put the costlier side of
+#: missions/gyre_ensemble.toml's island first (BENCHMARKS.md, the sides of land).
+LAND_FLIPS_ALONE = True
+
 #: Times the multi-start program has been traced (compiled), for tests.
 TRACE_COUNT = {"multistart": 0}
 
@@ -76,11 +85,14 @@ class Decision:
     """A binary choice of route class.
 
     ``kind`` "obstacle" (vehicle ``i`` passes obstacle ``o`` with the obstacle to its
-    port, side −1, or starboard, side +1 — relative to its straight route) or "pair"
-    (vehicles ``i < j`` give way to starboard, +1, or to port, −1); ``default``: the
-    side of the default guess; ``bumps``: side -> [(vehicle, (amplitude, s0, width))].
-    ``slot``: the decision's place in the class bits of the mission structure
-    (``i * O + o`` for obstacles, ``V * O + pair index`` for pairs).
+    port, side −1, or starboard, side +1 — relative to its straight route), "pair"
+    (vehicles ``i < j`` give way to starboard, +1, or to port, −1) or "land" (vehicle ``i``,
+    whose straight route crosses land, passes it on its route's starboard, +1, or port, −1:
+    :func:`build.land_crossings`); ``default``: the side of the default guess; ``bumps``:
+    side -> [(vehicle, (amplitude, s0, width))].  ``slot``: the decision's place in the class
+    bits of the mission structure (``i * O + o`` for obstacles, ``V * O + pair index`` for
+    pairs, ``V * O + pairs + i`` for land, :func:`n_bits`).  ``mark``: a land decision's point
+    of the straight route deepest in the land (the class bits' reference).
     """
 
     kind: str
@@ -90,6 +102,28 @@ class Decision:
     default: int
     bumps: dict
     slot: int
+    mark: Optional[tuple] = None
+
+
+def n_bits(structure) -> int:
+    """The length of the class bits (:func:`_class_bits`) of a mission structure: one per
+    (vehicle, padded obstacle), one per pair of vehicles where collisions count, one per vehicle
+    where the current has land."""
+    V = structure.n_vehicles
+    return (V * structure.n_obstacles + (len(build.pairs(V)) if structure.collisions else 0)
+            + (V if structure.land else 0))
+
+
+def land_marks(mission: Mission, decs) -> Optional[np.ndarray]:
+    """``(V, 3)`` rows ``(x, y, active)``: the land decisions' marks (:class:`Decision`) per
+    vehicle, for :func:`_class_bits`; None where the mission's current has no land."""
+    if not build.structure_of(mission).land:
+        return None
+    rows = np.zeros((mission.n_vehicles, 3))
+    for d in decs:
+        if d.kind == "land":
+            rows[d.i] = (d.mark[0], d.mark[1], 1.0)
+    return rows
 
 
 def _routes(mission, x0, goals):
@@ -141,12 +175,29 @@ def decisions(mission: Mission, *, x0=None, goals=None) -> list:
                 bumps = {side: [(i, (side * 1.5 * Dv, sk, 0.35)), (j, (side * 1.5 * Dv, sk, 0.35))]
                          for side in (+1, -1)}
                 out.append(Decision("pair", i, j, None, +1, bumps, V * O + k))
+    st = build.structure_of(mission)
+    base = V * O + (len(build.pairs(V)) if st.collisions else 0)
+    for c in build.land_crossings(mission, starts, goals):
+        if c.default is None or c.bumps[-c.default] is None:
+            continue  # no bump finds the land's other side: nothing to choose
+        out.append(Decision("land", c.i, None, None, c.default, {side: [(c.i, b)] for side, b in c.bumps.items()},
+                            base + c.i, mark=c.mark))
     return out
 
 
 def _side_words(mission, dec: Decision, side: int, stbd) -> str:
     if dec.kind == "pair":
         return f"vehicles {dec.i + 1}-{dec.j + 1} give way to {'starboard' if side > 0 else 'port'}"
+    if dec.kind == "land":
+        who = f"vehicle {dec.i + 1} passes" if mission.n_vehicles > 1 else "passes"
+        # the land on the route's port when the path passes to its starboard
+        rel = f"the land on its {'port' if side > 0 else 'starboard'} side"
+        if getattr(mission, "geo", None) is None:
+            return f"{who} with {rel}"
+        off = side * stbd[dec.i]  # geo: local x north, y east
+        where = ("east" if off[1] > 0 else "west") if abs(off[1]) >= abs(off[0]) else \
+            ("north" if off[0] > 0 else "south")
+        return f"{who} {where} of the land ({rel})"
     off = side * stbd[dec.i]  # the path's side of the obstacle, in the plane of the map
     if abs(off[1]) >= abs(off[0]):
         where = "above" if off[1] > 0 else "below"
@@ -167,7 +218,7 @@ def plan_sides(mission: Mission, decs, x, *, x0=None, goals=None) -> tuple:
         rows[o] = (ob.center[0], ob.center[1], ob.clearance_radius)
     params = dict(obstacles=rows, obstacle_active=(np.arange(st.n_obstacles) < len(mission.obstacles)).astype(float))
     stbd = _routes(mission, x0, goals)[4]
-    bits = _class_bits(st, _HostParams(params), np.asarray(x), stbd, xp=np)
+    bits = _class_bits(st, _HostParams(params), np.asarray(x), stbd, xp=np, land=land_marks(mission, decs))
     return tuple(1 if bits[d.slot] else -1 for d in decs)
 
 
@@ -241,17 +292,26 @@ def starts_of(mission: Mission, starts: int, *, x0=None, goals=None, objective=N
 
     def bumps_of(sides, scale=1.0):
         b = [[] for _ in range(V)]
+        # the land's bumps where a start takes the other side of some land (a start that keeps every
+        # land side the default's is the one it was without land decisions)
+        flipped = any(s != d.default for d, s in zip(decs, sides) if d.kind == "land")
         for d, s in zip(decs, sides):
+            if d.kind == "land" and not flipped:
+                continue
+            k = 1.0 if d.kind == "land" else scale  # a land bump is sized to clear the land already
             for v, (amp, s0, w) in d.bumps[s]:
-                b[v].append((amp * scale, s0, w * (scale if d.kind == "obstacle" else 1.0)))
+                b[v].append((amp * k, s0, w * (k if d.kind == "obstacle" else 1.0)))
         return b
 
     out = [Start(default, None, "default")]
     classes = [default]
+    land = {n for n, d in enumerate(decs) if d.kind == "land"}
     for k in range(1, len(decs) + 1):
         for flip in itertools.combinations(range(len(decs)), k):
             if len(out) >= starts:
                 break
+            if LAND_FLIPS_ALONE and k > 1 and land & set(flip):
+                continue  # the other side of land alone (LAND_FLIPS_ALONE)
             sides = tuple(-s if n in flip else s for n, s in enumerate(default))
             out.append(Start(sides, bumps_of(sides), "class"))
             classes.append(sides)
@@ -259,6 +319,8 @@ def starts_of(mission: Mission, starts: int, *, x0=None, goals=None, objective=N
         for sides in classes:
             if len(out) >= starts:
                 break
+            if any(s != d.default for d, s in zip(decs, sides) if d.kind == "land"):
+                continue  # no wider swings of the other side of land
             wider = bumps_of(sides, scale)
             if any(amp != 0.0 for b in wider for amp, _, _ in b):
                 out.append(Start(sides, wider, "wider"))
@@ -281,13 +343,15 @@ def coarse_factor(N: int, min_steps: int = COARSE_STEPS, max_factor: Optional[in
 
 
 # -- the batched program -------------------------------------------------------------------------
-def _class_bits(structure, problem, x, stbd, xp=jnp):
-    """Which side of each (vehicle, obstacle) and of each pair the plan ``x (N+1, nV)`` takes.
+def _class_bits(structure, problem, x, stbd, xp=jnp, land=None):
+    """Which side of each (vehicle, obstacle), of each pair and of land the plan ``x (N+1, nV)`` takes.
 
-    Returns bools ``(V·O + pairs,)``: obstacle (i, o) True when the path's closest point to
+    Returns bools ``(n_bits(structure),)``: obstacle (i, o) True when the path's closest point to
     the centre lies to the centre's starboard (of vehicle i's straight route, ``stbd (V, 2)``);
-    pair (i, j) True when j passes i on i's port side (both gave way to starboard).
-    ``xp``: ``jnp`` (traced) or ``np`` (host arrays, no JAX dispatch)."""
+    pair (i, j) True when j passes i on i's port side (both gave way to starboard); land (i), where
+    the structure has land, True when vehicle i's path, where it comes abreast of its land mark
+    (``land (V, 3)``: :func:`land_marks`; inactive rows, or ``land`` None, no side), lies to the
+    mark's starboard.  ``xp``: ``jnp`` (traced) or ``np`` (host arrays, no JAX dispatch)."""
     V, O = structure.n_vehicles, structure.n_obstacles
     x, stbd = (np.asarray(x), np.asarray(stbd)) if xp is np else (x, stbd)
     pos = x.reshape(x.shape[0], V, build.NX)[..., :2]
@@ -307,6 +371,17 @@ def _class_bits(structure, problem, x, stbd, xp=jnp):
         k = xp.argmin(xp.sum(d * d, axis=-1), axis=0)
         closest = xp.take_along_axis(d, k[None, :, None], axis=0)[0]
         bits.append(xp.sum(closest * stbd[pi], axis=-1) < 0)
+    if structure.land:
+        if land is None:
+            bits.append(xp.zeros((V,), bool))
+        else:
+            land = xp.asarray(land)
+            ahead = xp.stack([stbd[:, 1], -stbd[:, 0]], axis=-1)  # the route's direction from its starboard
+            rel = pos - land[None, :, :2]  # (N+1, V, 2)
+            along = xp.abs(xp.sum(rel * ahead[None], axis=-1))
+            k = xp.argmin(along, axis=0)  # (V,): where the path comes abreast of the mark
+            abreast = xp.take_along_axis(rel, k[None, :, None], axis=0)[0]
+            bits.append((xp.sum(abreast * stbd, axis=-1) > 0) & (land[:, 2] > 0.5))
     return xp.concatenate(bits) if bits else xp.zeros((0,), bool)
 
 
@@ -345,7 +420,7 @@ def _pick(score, bits, mask, P):
 
 
 @functools.partial(jax.jit, static_argnames=("structure", "options", "coarse", "polish", "chunk"))
-def _multistart(problem, gx, gu, stbd, mask, *, structure, options, coarse, polish, chunk):
+def _multistart(problem, gx, gu, stbd, mask, land, *, structure, options, coarse, polish, chunk):
     """Every guess solved on the coarse grid, the best ``polish`` polished and verified; one program."""
     TRACE_COUNT["multistart"] += 1
     from pronto_jax.core.solver import solve
@@ -353,14 +428,14 @@ def _multistart(problem, gx, gu, stbd, mask, *, structure, options, coarse, poli
     full_check = lambda g: programs.solve_and_check(structure, problem, g, options)  # noqa: E731
     if coarse == 1:
         sols, resims, mts = _map(full_check, (gx, gu), chunk)
-        bits = jax.vmap(lambda x: _class_bits(structure, problem, x, stbd))(sols.x)
+        bits = jax.vmap(lambda x: _class_bits(structure, problem, x, stbd, land=land))(sols.x)
         return dict(sols=sols, resims=resims, metrics=mts, bits=bits,
                     energy=jnp.sum(mts["energy_wh"], axis=-1), picks=jnp.arange(gx.shape[0]))
     N = problem.N
     pc = problem.replace(N=N // coarse)
     cx, cu = jax.vmap(lambda x, u: coarsen_guess(x, u, coarse))(gx, gu)
     coarse_sols = _map(lambda g: solve(pc, g, options=options), (cx, cu), chunk)
-    bits = jax.vmap(lambda x: _class_bits(structure, problem, x, stbd))(coarse_sols.x)
+    bits = jax.vmap(lambda x: _class_bits(structure, problem, x, stbd, land=land))(coarse_sols.x)
     energy = jax.vmap(lambda s: _energy_wh(pc, s, V))(coarse_sols)
     score = jnp.where(coarse_sols.converged, coarse_sols.raw_cost, jnp.inf)
     picks = _pick(score, bits, mask, polish)
@@ -374,7 +449,7 @@ def _multistart(problem, gx, gu, stbd, mask, *, structure, options, coarse, poli
     px, pu = jax.vmap(fine)(sub.x, sub.u)
     last = options.replace(first_stage=-1)
     sols, resims, mts = jax.vmap(lambda x, u: programs.solve_and_check(structure, problem, (x, u), last))(px, pu)
-    pbits = jax.vmap(lambda x: _class_bits(structure, problem, x, stbd))(sols.x)
+    pbits = jax.vmap(lambda x: _class_bits(structure, problem, x, stbd, land=land))(sols.x)
     return dict(sols=sols, resims=resims, metrics=mts, bits=pbits, energy=jnp.sum(mts["energy_wh"], axis=-1),
                 picks=picks, coarse=dict(status=coarse_sols.status, raw_cost=coarse_sols.raw_cost,
                                          converged=coarse_sols.converged, bits=bits, energy=energy,
@@ -432,11 +507,18 @@ class _Sweep:
         self.guesses = [start_guess(mission, T_guess, s, x0=x0, goals=goals) for s in self.starts]
         self.c = build.coarse_factor(mission, T=T_step, x0=x0, goals=goals)
         V, O = mission.n_vehicles, st.n_obstacles
-        mask = np.zeros(V * O + (len(build.pairs(V)) if st.collisions else 0), bool)
+        mask = np.zeros(n_bits(st), bool)
         for d in self.decs:
             mask[d.slot] = True
         self.mask = mask
+        # the bits a wider swing aims at: not the land's (a wider start keeps the default sides of land,
+        # without their bumps, as the start it widens; starts_of)
+        self.aimed = mask.copy()
+        for d in self.decs:
+            if d.kind == "land":
+                self.aimed[d.slot] = False
         self.stbd = jnp.asarray(_routes(mission, x0, goals)[4])
+        self.land = land_marks(mission, self.decs)
         check = (programs.check_program, (self.problem, None), dict(structure=st))
         g0 = self.guesses[0]
         chain = None
@@ -480,13 +562,13 @@ class _Sweep:
         pc = self.coarse_problem
         reached, done, sols, bits = set(), [], [], []
         for k, (st, g) in enumerate(zip(self.starts, self.guesses)):
-            if st.kind == "wider" and self.start_bits(st).tobytes() in reached:
+            if st.kind == "wider" and (self.start_bits(st) & self.aimed).tobytes() in reached:
                 continue
             args = (pc, solver.coarsen_guess(*g, self.c)) if self.c > 1 else (pc, g)
             sol = self._run(self.pending[0], *args)
-            b = _class_bits(self.structure, pc, np.asarray(sol.x), self.stbd, xp=np) & self.mask
+            b = _class_bits(self.structure, pc, np.asarray(sol.x), self.stbd, xp=np, land=self.land) & self.mask
             if bool(sol.converged):
-                reached.add(b.tobytes())
+                reached.add((b & self.aimed).tobytes())
             done.append(k), sols.append(sol), bits.append(b)
         self.calls += 1
         h = [float(np.asarray(s.t)[1] - np.asarray(s.t)[0]) for s in sols]
@@ -601,7 +683,7 @@ def _sweep_plan(mission: Mission, starts: int, *, x0=None, goals=None, objective
         if k in polished:
             sol, _, mt = polished[k]
             x = np.asarray(sol.x)
-            route = sw.words_of_bits(_class_bits(sw.structure, sw.problem, x, sw.stbd, xp=np) & sw.mask, x=x)
+            route = sw.words_of_bits(_class_bits(sw.structure, sw.problem, x, sw.stbd, xp=np, land=sw.land) & sw.mask, x=x)
             recs.append(Candidate(i, start_words, route, st.kind, "full", float(sol.raw_cost),
                                   float(np.sum(np.asarray(mt["energy_wh"]))), _plan_T(sw, sol), _valid(polished[k]),
                                   status_name(sol.status), x=x.reshape(-1, V, build.NX).transpose(1, 0, 2),
@@ -725,13 +807,13 @@ class _Setup:
         self.polish = S if self.coarse == 1 else min(int(polish), S)
         if self.polish < 1:
             raise ValueError(f"polish: expected a positive integer, got {polish!r}")
-        V, O = mission.n_vehicles, self.structure.n_obstacles  # the padded bucket, as _class_bits
-        n_bits = V * O + (len(build.pairs(V)) if self.structure.collisions else 0)
-        mask = np.zeros(n_bits, bool)
+        mask = np.zeros(n_bits(self.structure), bool)
         for d in self.decs:
             mask[d.slot] = True
         self.mask = jnp.asarray(mask)
         self.stbd = jnp.asarray(_routes(mission, x0, goals)[4])
+        land = land_marks(mission, self.decs)
+        self.land = jnp.zeros((mission.n_vehicles, 3)) if land is None else jnp.asarray(land)
         self.chunk = chunk_size("auto", jax.devices())
         self.clock = {"compile": 0.0, "solve": 0.0}
 
@@ -746,7 +828,7 @@ class _Setup:
         gs = [start_guess(m, T, s, x0=self.x0, goals=self.goals) for s in self.starts]
         gx = jnp.stack([g[0] for g in gs])
         gu = jnp.stack([g[1] for g in gs])
-        args = (prob, gx, gu, self.stbd, self.mask)
+        args = (prob, gx, gu, self.stbd, self.mask, self.land)
         static = dict(structure=self.structure, options=self.options, coarse=self.coarse, polish=self.polish,
                       chunk=self.chunk)
         exe, compile_s = programs.compiled(_multistart, args, static)

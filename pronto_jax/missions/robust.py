@@ -43,9 +43,9 @@ flown in each member under its own law, is the comparison :func:`solve_robust` r
 
 The way round: the robust solve is a local (Newton) method and keeps the route class of its start.
 It starts from the mean-field plan of the class whose flights cost the members least
-(:func:`route_classes`: the plan ``pronto-jax solve`` makes, and the other side of any land its
-straight routes cross, which neither the default guess nor the multi-start's decisions try).  On
-missions/gyre_ensemble.toml the plain plan passes west of the island and ahead of the crossing
+(:func:`route_classes`: the default guess's side of any land its straight routes cross and the other
+side, each solved from its own guess; without land, the plan ``pronto-jax solve`` makes).  On
+missions/gyre_ensemble.toml the default guess's plan passes west of the island and ahead of the crossing
 vessel (19.7 Wh on the members' mean); its robust plan had to pass north of the vessel and came
 back to the goal in an S-turn (31.5 Wh).  East of the island (12.9 Wh on the mean-field plan) the
 robust plan costs 17.7 Wh and arrives heading north without a detour.
@@ -486,61 +486,26 @@ class RobustResult:
 MAX_CLASSES = 4
 
 
-def _land_side_bump(mission, i, side, sdf, s, path):
-    """The smallest lateral bump ``(amplitude, s0, width)`` that takes vehicle ``i``'s straight path round
-    the land it crosses on ``side`` (+1 starboard, −1 port), found as :func:`build.lateral_offsets` finds
-    its one side (the same amplitudes and widths, so that its own bump is recognised), or None."""
-    start = np.asarray(mission.vehicles[i].start[:2], dtype=float)
-    goal = np.asarray(mission.vehicles[i].goal[:2], dtype=float)
-    d = goal - start
-    L = float(np.linalg.norm(d))
-    need = mission.land_safety + 2.0
-    if L < 1e-9 or sdf(path).min() >= need:
-        return None
-    e = d / L
-    stbd = np.array([-e[1], e[0]])
-    s0 = float(np.clip(s[int(np.argmin(sdf(path)))], 0.1, 0.9))
-    for amp in np.linspace(0.05, 1.0, 40) * L:
-        for width in (0.2, 0.3):
-            g = np.exp(-0.5 * ((s - s0) / width) ** 2) * np.sin(np.pi * s)
-            if sdf(path + side * amp * g[:, None] * stbd[None, :]).min() >= need:
-                return (float(side * amp), s0, width)
-    return None
-
-
 def route_classes(mission: Mission):
     """The guesses' bumps of the classes the robust plan chooses from: ``[(words, bumps)]``, the
     default guess's first (``bumps`` None), then every vehicle whose straight route crosses land
     taken round its other side (and the combinations, :data:`MAX_CLASSES` in all).
 
     The default guess (:func:`build.lateral_offsets`) takes a route round land on the side of the
-    smaller bump and the multi-start's decisions are obstacles and pairs of vehicles only, so a plan
-    never tries the other side of an island; in an ensemble the sides differ by more than the
-    members' spread (missions/gyre_ensemble.toml: 19.7 Wh west of the island, 12.9 Wh east, the
-    members' mean of the mean-field plan)."""
+    smaller bump; in an ensemble the sides differ by more than the members' spread
+    (missions/gyre_ensemble.toml: 19.7 Wh west of the island, 12.9 Wh east, the members' mean of the
+    mean-field plan).  The sides and their bumps are :func:`build.land_crossings`' (the multi-start's
+    land decisions, :func:`.multistart.decisions`, too)."""
     import itertools
 
-    field = mission.current.field
-    if field is None or not field.has_land:
-        return [("default", None)]
-    from pronto_jax.ocean.fields import linear_host
-
-    sdf = linear_host(field.x, field.y, field.sdf)  # as build.lateral_offsets interpolates it
-    s = np.linspace(0.0, 1.0, 201)
     default = build.lateral_offsets(mission)
     flips = []  # per vehicle crossing land: (i, its default bumps with the land bump on the other side)
-    for i, v in enumerate(mission.vehicles):
-        a, b = np.asarray(v.start[:2], dtype=float), np.asarray(v.goal[:2], dtype=float)
-        path = a[None, :] + s[:, None] * (b - a)[None, :]
-        sides = {side: _land_side_bump(mission, i, side, sdf, s, path) for side in (1.0, -1.0)}
-        own = [side for side, bump in sides.items() if bump is not None and bump in default[i]]
-        if not own:
+    for c in build.land_crossings(mission):
+        if c.default is None or c.bumps[-c.default] is None:
             continue
-        other = -own[0]
-        if sides[other] is None:
-            continue
-        flips.append((i, [bb for bb in default[i] if bb != sides[own[0]]] + [sides[other]],
-                      "port" if other < 0 else "starboard", "port" if own[0] < 0 else "starboard"))
+        own, other = c.default, -c.default
+        flips.append((c.i, [bb for bb in default[c.i] if bb != c.bumps[own]] + [c.bumps[other]],
+                      "port" if other < 0 else "starboard", "port" if own < 0 else "starboard"))
     if not flips:
         return [("default", None)]
     out = [("; ".join(f"{mission.vehicles[i].name} round the land to its {w}" for i, _, _, w in flips), None)]
@@ -563,8 +528,11 @@ def _class_plans(plain, members, starts, samples, log=None):
     ``[dict(words, plan, flight, outcomes, members_mean_energy_wh)]``, cheapest members' mean first
     among the plans valid in the mean current."""
     out = []
-    for words, bumps in route_classes(plain):
-        if bumps is None and multistart.applies(plain, starts):
+    classes = route_classes(plain)
+    for words, bumps in classes:
+        # with sides of land to choose each class is one side, solved from its own guess (the
+        # multi-start, whose land decisions try both sides, would take every class to the cheaper)
+        if bumps is None and len(classes) == 1 and multistart.applies(plain, starts):
             mf = multistart.solve_energy(plain, starts=starts)
         elif bumps is None:
             mf = plan.solve_energy(plain)
@@ -584,8 +552,9 @@ def solve_robust(mission: Mission, mode: Optional[str] = None, *, starts: Option
     """The robust plan of ``mission`` over its ``ensemble`` (``mode``: default ``mission.robust``,
     else "mean"), with the plan made on the ensemble mean and both flown in every member.
 
-    1. the plans of the mean current of every route class (:func:`route_classes`: the plan ``pronto-jax
-       solve`` makes, ``starts`` its multi-start, and the other ways round the land), each flown in every
+    1. the plans of the mean current of every route class (:func:`route_classes`: each side of the land a
+       straight route crosses, from its own guess; without land, the plan ``pronto-jax solve`` makes, ``starts`` its
+       multi-start), each flown in every
        member under its own law (:func:`fly`, :func:`member_outcomes`); the mean-field plan is the class
        valid in the mean current whose flights cost the members least on the mean;
     2. the robust problem (:func:`robust_problem`) with that plan's gains, solved from that plan;
