@@ -1,10 +1,13 @@
 """pronto_jax: PRONTO trajectory optimisation in JAX for marine vehicles.
 
-Importing this package does two things, both before JAX's first computation
+Importing this package does three things, all before JAX's first computation
 (:mod:`pronto_jax.runtime.setup`): it enables float64 (``jax_enable_x64``; every array
-of a solve is double precision), and, unless ``PRONTO_JAX_FAST_COMPILE=0``, adds XLA's
+of a solve is double precision); unless ``PRONTO_JAX_FAST_COMPILE=0``, it adds XLA's
 shorter-compile CPU flags to ``XLA_FLAGS`` (:data:`FAST_COMPILE_FLAGS`; a flag the user set
-wins).  The on-disk compilation cache and the rest are :func:`configure`, which the
+wins); and it sets ``OPENBLAS_NUM_THREADS=1`` unless the user set it (JAX's CPU LAPACK calls,
+the sweeps' small per-step factorisations, gain nothing from OpenBLAS's threads: a fleet's
+sweep ran several times slower with two; SciPy's linear algebra in the same process runs one
+thread too, and a user who wants more sets the variable before the import).  The on-disk compilation cache and the rest are :func:`configure`, which the
 applications and the mission layer call when they need it.
 
 The layers, lowest first: :mod:`.runtime` (files, the executable cache), :mod:`.core` (the

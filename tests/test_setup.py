@@ -73,8 +73,9 @@ print(json.dumps(dict(before=before, after_import=after_import, after=after)))
 
 
 def test_import_sets_up_nothing_but_float64_and_the_compile_flags(tmp_path):
-    """``import pronto_jax``: x64 and XLA_FLAGS only; the compilation cache, EQX_ON_ERROR and the
-    cache-hit listener come with ``configure()`` (the applications, the mission layer)."""
+    """``import pronto_jax``: x64, XLA_FLAGS (and OPENBLAS_NUM_THREADS, the test below) only; the
+    compilation cache, EQX_ON_ERROR and the cache-hit listener come with ``configure()`` (the
+    applications, the mission layer)."""
     env = {k: v for k, v in os.environ.items() if k != "EQX_ON_ERROR"}
     env["PRONTO_JAX_CACHE"] = str(tmp_path / "cache")
     out = subprocess.run([sys.executable, "-c", _SIDE_EFFECTS], env=env, capture_output=True, text=True, timeout=120)
