@@ -139,3 +139,21 @@ def test_the_multi_start_takes_the_cheaper_side_of_the_island(mission):
     assert _side_of(np.asarray(res.x)[0, :, :2], d.mark) == -1
     assert res.energy_wh == pytest.approx(alone[-1].energy_wh, rel=1e-3)
     assert res.min_land_clearance_m >= 0
+
+
+@pytest.mark.slow
+def test_minimum_time_tries_both_sides_each_with_its_own_T(mission):
+    """Minimum time through the same multi-start: each side's start solved with its own T free; the
+    plan is the faster side's (west, with the current), valid, and its T the smallest of the two."""
+    m = mission.replace(objective="time", T=None, T_bounds=(120.0, 240.0), N=400)
+    (d,) = ms.decisions(m)
+    res = ms.solve_time(m)
+    assert res.valid, res.message
+    sides = {}
+    for c in res.candidates:
+        assert c.status == "converged"
+        sides[_side_of(np.asarray(c.x)[0, :, :2], d.mark)] = c.T
+    assert set(sides) == {1, -1} and sides[-1] < sides[1]
+    assert res.T == pytest.approx(sides[-1], rel=1e-3)
+    assert "west of the land" in ms.chosen_route(res)
+    assert _side_of(np.asarray(res.x)[0, :, :2], d.mark) == -1
