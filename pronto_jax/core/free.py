@@ -242,12 +242,11 @@ def theta_terms(problem, disc, x, u, theta, q_next, eps, delta, hessian=True, st
 
     def per_step(xk, uk, tk_tau, qk, st):
         if st is None:  # the stage states (values only), then the Jacobians of g at all of them: one vmap
-            Xs, gs = [], []
-            for i in range(s):
-                Xi = xk + sum(a[i, j] * gs[j] for j in range(i) if a[i, j] != 0.0)
-                Xs.append(Xi)
-                gs.append(stage_fn(jnp.concatenate([Xi, uk, theta]), tk_tau, c[i]))
-            ys = jnp.stack([jnp.concatenate([Xi, uk, theta]) for Xi in Xs])
+            pt = with_theta(problem, theta)
+            T = jnp.asarray(pt.T, dt)
+            Xs, _ = discretize._stages(f, xk, uk, tk_tau * T, T / N, pt.params, tab)
+            ys = jnp.concatenate([jnp.stack(Xs), jnp.broadcast_to(uk, (s, m)), jnp.broadcast_to(theta, (s, p))],
+                                 axis=1)
             G = jax.vmap(jax.jacfwd(stage_fn), (0, None, 0))(ys, tk_tau, cs)  # (s, n, W)
         else:  # the solver's stage states and f_z (h f_z = ∂g/∂(x, u)); only the θ columns here
             ys = jnp.concatenate([st.X, jnp.broadcast_to(uk, (s, m)), jnp.broadcast_to(theta, (s, p))], axis=1)
@@ -290,7 +289,7 @@ def theta_terms(problem, disc, x, u, theta, q_next, eps, delta, hessian=True, st
         return C, Hz + HF[:n + m], Ht + HF[n + m:], gth_run
 
     if stages is None:
-        C, Wzt, Wtt, hlt = jax.vmap(lambda *a: per_step(*a, None))(x[:-1], u, tau, q_next)
+        C, Wzt, Wtt, hlt = jax.vmap(lambda *args: per_step(*args, None))(x[:-1], u, tau, q_next)
     else:
         C, Wzt, Wtt, hlt = jax.vmap(per_step)(x[:-1], u, tau, q_next, stages)
     mx, mt = jax.grad(mtil, argnums=(0, 1))(x[-1], theta)
