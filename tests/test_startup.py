@@ -62,6 +62,20 @@ def test_describe_is_stable_or_refuses():
     assert exec_cache.describe(local) == "named"
 
 
+def test_the_key_covers_every_layer_of_the_package():
+    """A program compiled by another version of the solver (or of any layer) is never loaded:
+    every source file of the package is in the key, not only the runtime layer's (the layout of
+    issue 28 moved this module into ``runtime/`` and its hash covered that folder alone)."""
+    import os
+    import pronto_jax
+    root = os.path.dirname(os.path.abspath(pronto_jax.__file__))
+    on_disk = sorted(os.path.relpath(os.path.join(d, f), root) for d, _, fs in os.walk(root) for f in fs
+                     if f.endswith(".py") and "__pycache__" not in d)
+    hashed = sorted(os.path.relpath(p, root) for p in exec_cache.source_files())
+    assert hashed == on_disk
+    assert {"core/solver.py", "missions/multistart.py", "runtime/exec_cache.py", "__init__.py"} <= set(hashed)
+
+
 def _prog(x, *, k):
     return jnp.sin(x) * k + jnp.cumsum(x)
 

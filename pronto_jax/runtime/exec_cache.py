@@ -175,21 +175,32 @@ def _tree(treedef) -> str:
     return f"{_named(kind)}[{describe(aux)}]({kids})"
 
 
+def package_root() -> str:
+    """The folder of the pronto_jax package (this module is in its ``runtime`` layer)."""
+    return os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def source_files() -> list:
+    """Every Python source file of the pronto_jax package, in a fixed order: their contents are in
+    every key (a program compiled by another version of any layer is never loaded)."""
+    out = []
+    for folder, dirs, files in sorted(os.walk(package_root())):
+        dirs[:] = sorted(d for d in dirs if d != "__pycache__")
+        out += [os.path.join(folder, name) for name in sorted(files) if name.endswith(".py")]
+    return out
+
+
 @functools.lru_cache(maxsize=1)
 def _environment() -> str:
     """Code and machine: what else decides the compiled program."""
     from importlib import metadata
 
     h = hashlib.sha256()
-    root = os.path.dirname(os.path.abspath(__file__))
-    for folder, dirs, files in sorted(os.walk(root)):
-        dirs[:] = sorted(d for d in dirs if d != "__pycache__")
-        for name in sorted(files):
-            if name.endswith(".py"):
-                path = os.path.join(folder, name)
-                h.update(os.path.relpath(path, root).encode())
-                with open(path, "rb") as fh:
-                    h.update(fh.read())
+    root = package_root()
+    for path in source_files():
+        h.update(os.path.relpath(path, root).encode())
+        with open(path, "rb") as fh:
+            h.update(fh.read())
     versions = []
     for dist in ("jax", "jaxlib", "diffrax", "equinox", "lineax", "optimistix", "optax", "numpy", "interpax"):
         try:
