@@ -17,6 +17,7 @@ class Status(enum.IntEnum):
     LINE_SEARCH_FAILED = 2
     DIVERGED = 3
     INFEASIBLE = 4
+    PRUNED = 5
 
     @property
     def message(self) -> str:
@@ -29,6 +30,7 @@ _MESSAGES = {
     Status.LINE_SEARCH_FAILED: "line_search_failed: no step length gave sufficient decrease; the last good iterate is kept",
     Status.DIVERGED: "diverged: the trajectory became non-finite or left the divergence threshold; the last finite iterate is kept",
     Status.INFEASIBLE: "infeasible: converged, but a constraint is violated on the grid",
+    Status.PRUNED: "pruned: stopped early (solver.Pruning): a barrier stage ended above its cost ceiling, or the iterate came to one of a start already solved; the iterate where it stopped is kept",
 }
 
 #: ``Status`` names in lower case, indexed by code.
@@ -46,7 +48,8 @@ def status_name(code) -> str:
 class History:
     """Per-iteration records, arrays of length ``max_iter``; entries past
     ``Solution.iterations`` are NaN (step, cost, decrement, eps), False, -1 (direction)
-    or 0 (trials)."""
+    or 0 (trials).  ``stage_x`` and ``stage_cost``: per barrier stage, its last iterate and
+    cost."""
 
     cost: jax.Array
     decrement: jax.Array  # −Dh·ζ/2
@@ -55,6 +58,10 @@ class History:
     direction: jax.Array  # 0 Newton, 1 regularised Newton, 2 Gauss-Newton, 3 first order (descent.DIRECTION_NAMES); -1 unused
     eps: jax.Array  # barrier weight in force
     trials: jax.Array  # int: projections the Armijo line search ran (0 when it did not run)
+    # per barrier stage (S of the schedule), not per iteration: the stage's last iterate (N+1, n) and
+    # its cost there, NaN for a stage not reached (a multi-start's references, solver.Pruning)
+    stage_x: Optional[jax.Array] = None
+    stage_cost: Optional[jax.Array] = None
 
 
 @jax.tree_util.register_dataclass

@@ -34,6 +34,7 @@ failed line search or the iteration limit, and reports which in
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Callable, NamedTuple, Optional
 
@@ -56,6 +57,36 @@ __all__ = ["solve", "coarsen_guess", "coarse_problem", "coarse_options", "refine
 
 #: Number of times the solve has been traced (compiled) in this process.
 TRACE_COUNT = {"solve": 0}
+
+
+class Pruning(NamedTuple):
+    """Early pruning of a multi-start's start (:func:`solve`'s ``pruning``): traced data, so that
+    new values compile nothing.  ``S`` is ``Options.barrier_stages``.
+
+    - ``ceiling (S,)``: a stage before the last that ends with its cost (barrier terms included)
+      above its ceiling stops the solve there (the start is clearly costlier than a start solved
+      before it at the same barrier parameters).
+    - ``x (R, S, N+1, n)``: the stage-end iterates (``History.stage_x``) of up to ``R`` starts
+      already solved, NaN where none; ``scale (n,)``: per state, the reciprocal of a distance
+      (0: the state is not compared).  An iterate of stage ``s`` within 1 of ``x[r, s]`` in
+      ``max_k,i |scale_i (x_ki − x[r, s, k, i])|`` stops the solve: it has come to a stationary
+      point of the same barrier problem that a start already reached, and the continuation from
+      there is the one that start took.
+
+    A stopped solve ends ``Status.PRUNED`` with the iterate and cost where it stopped.
+    :func:`no_pruning` prunes nothing.
+    """
+
+    ceiling: jax.Array
+    x: jax.Array
+    scale: jax.Array
+
+
+def no_pruning(problem: Problem, options: Options, refs: int) -> Pruning:
+    """The :class:`Pruning` that prunes nothing, with room for ``refs`` reference starts (the
+    shapes of a multi-start's pruning: a plan's own solve then runs the multi-start's program)."""
+    S, N, n = int(options.barrier_stages), int(problem.N), int(problem.n_states)
+    return Pruning(np.full(S, np.inf), np.full((refs, S, N + 1, n), np.nan), np.zeros(n))
 
 
 class _Config(NamedTuple):
@@ -88,6 +119,9 @@ class _Data(NamedTuple):
     polish_tol: jax.Array  # with cfg.polish: keep stepping while the decrement is above this
     stage_advance: jax.Array  # a full Newton step from a decrement below this times the stage's tolerance ends the stage
     theta0: jax.Array  # (p,) the free parameters' start (Problem.free; (0,) without)
+    prune_cost: jax.Array  # (S,) a stage (not the last) that ends with its cost above this stops the solve
+    prune_x: jax.Array  # (R, S, N+1, n) stage-end iterates of starts already solved (NaN: none)
+    prune_scale: jax.Array  # (n,) an iterate within 1 of prune_x[r, stage] in max |scale (x − prune_x)| stops
 
 
 #: Phases of the solve loop: project the guess, Newton iterations, the regulator at the end.
@@ -128,6 +162,9 @@ class _LoopState(NamedTuple):
     theta: jax.Array
     # times the last stage's δ was made TIGHTEN smaller (its optimum violated a constraint)
     tighten: jax.Array
+    # each barrier stage's last iterate and its cost there (NaN: not reached; History.stage_x)
+    stage_x: jax.Array  # (S, N+1, n)
+    stage_cost: jax.Array  # (S,)
 
 
 class _Solve(NamedTuple):
@@ -328,11 +365,11 @@ def _continuation(c: _Solve, s: _LoopState, test: _Test, ls: LineSearchResult, k
     stage = jnp.where(advance, s.stage + 1, s.stage)
     d = c.d if c.disc is None else c.disc(theta_next)
     J = jnp.where(advance, d.cost(ls.x, ls.u, data.eps[stage], data.delta[stage]), ls.cost)
-    return stage, J
+    return stage, J, advance
 
 
 def _control(c: _Solve, s: _LoopState, test: _Test, ls: LineSearchResult, need_step, iterate, projecting,
-             tightening):
+             tightening, pruned):
     """Status and loop control after a pass: ``(x, status, it, done, phase)``.
 
     The projected guess diverged when non-finite or beyond the threshold (its last
@@ -355,8 +392,9 @@ def _control(c: _Solve, s: _LoopState, test: _Test, ls: LineSearchResult, need_s
         failed_search, finished = failed, converged
     status = jnp.where(iterate & failed_search, Status.LINE_SEARCH_FAILED, status)
     status = jnp.where(bad0, Status.DIVERGED, status)
+    status = jnp.where(pruned, Status.PRUNED, status)
     it = jnp.where(iterate, s.it + 1, s.it)
-    stop = (iterate & ((~test.finite) | finished | failed | (it >= c.cfg.max_iter))) | bad0
+    stop = (iterate & ((~test.finite) | finished | failed | (it >= c.cfg.max_iter))) | bad0 | pruned
     moved = (iterate & ls.accepted) | bad0
     done = (s.phase == _FINAL) | (stop & ~moved)
     phase = jnp.where(stop, _FINAL, jnp.where(projecting, _ITERATE, s.phase))
@@ -414,14 +452,32 @@ def _pass(c: _Solve, s: _LoopState) -> _LoopState:
     need_step = (iterate & test.finite & more) | projecting
     ls = _step(c, s, dirn, dtheta, K, eps, delta, need_step, projecting)
     theta = s.theta + ls.step * dtheta
-    stage, J = _continuation(c, s, test, ls, kind, theta, iterate)
+    stage, J, advance = _continuation(c, s, test, ls, kind, theta, iterate)
+    pruned = _pruned(c, s, ls, advance, iterate)
+    stage, J = jnp.where(pruned, s.stage, stage), jnp.where(pruned, ls.cost, J)
+    ended = advance | pruned  # the stage's last iterate: recorded
+    stage_x = jnp.where(ended, s.stage_x.at[s.stage].set(ls.x), s.stage_x)
+    stage_cost = jnp.where(ended, s.stage_cost.at[s.stage].set(ls.cost), s.stage_cost)
     tighten = s.tighten + tightening
     J = jnp.where(tightening, c.d.cost(ls.x, ls.u, eps, delta * TIGHTEN), J)
-    x, status, it, done, phase = _control(c, s, test, ls, need_step, iterate, projecting, tightening)
+    x, status, it, done, phase = _control(c, s, test, ls, need_step, iterate, projecting, tightening, pruned)
     history = _record(c, s, iterate, eps, test, ls, kind)
     polished = None if test.polish is None else s.polished + (iterate & test.polish)
     return _LoopState(x=x, u=ls.u, J=J, K=K, stage=stage, polished=polished, mu=mu, it=it, phase=phase,
-                      status=status, done=done, history=history, theta=theta, tighten=tighten)
+                      status=status, done=done, history=history, theta=theta, tighten=tighten,
+                      stage_x=stage_x, stage_cost=stage_cost)
+
+
+def _pruned(c: _Solve, s: _LoopState, ls: LineSearchResult, advance, iterate):
+    """Early pruning (:class:`Pruning`): the stage ended above its ceiling, or the stepped
+    iterate came within reach of a reference start's iterate at the end of this stage."""
+    data = c.data
+    above = advance & (ls.cost > data.prune_cost[s.stage])
+    ref = data.prune_x[:, s.stage]  # (R, N+1, n)
+    there = jnp.all(jnp.isfinite(ref), axis=(1, 2))  # NaN: no reference (NaN is not compared: XLA's
+    ref = jnp.where(there[:, None, None], ref, 0.0)  # max reductions need not propagate it)
+    dist = jnp.max(jnp.abs(data.prune_scale * (ls.x[None] - ref)), axis=(1, 2))
+    return above | (iterate & jnp.any(there & (dist < 1.0)) & jnp.any(data.prune_scale > 0))
 
 
 def _empty_history(max_iter: int) -> History:
@@ -454,7 +510,8 @@ def _pronto(problem: Problem, alpha, mu, data: _Data, cfg: _Config) -> Solution:
                       polished=jnp.array(0) if cfg.polish else None, mu=jnp.array(1e-2), it=jnp.array(0),
                       phase=jnp.array(_PROJECT),
                       status=jnp.array(Status.MAX_ITERATIONS), done=jnp.array(False),
-                      history=_empty_history(cfg.max_iter), theta=data.theta0, tighten=jnp.array(0))
+                      history=_empty_history(cfg.max_iter), theta=data.theta0, tighten=jnp.array(0),
+                      stage_x=jnp.full((cfg.stages, N + 1, n), jnp.nan), stage_cost=jnp.full((cfg.stages,), jnp.nan))
     # ``s.it >= 0`` always holds; it makes the condition read two carry entries.  On ``~s.done``
     # alone XLA takes ``done`` for an induction variable and, at each of its while-loop passes,
     # copies out and simplifies everything the next ``done`` depends on (the whole body) to look
@@ -478,7 +535,16 @@ def _solution(c: _Solve, problem: Problem, s: _LoopState) -> Solution:
     raw = jnp.where(never_finite, jnp.inf, d.raw_cost(x, u))
     return Solution(t=d.t, x=x, u=u, K=K, cost=cost, raw_cost=raw, status=status,
                     converged=status == Status.CONVERGED, iterations=s.it, eps=eps, delta=delta,
-                    history=s.history, theta=None if c.disc is None else free.as_dict(problem, s.theta))
+                    history=_stages_recorded(s), theta=None if c.disc is None else free.as_dict(problem, s.theta))
+
+
+def _stages_recorded(s: _LoopState) -> History:
+    """The history with each stage's last iterate and cost, the last stage's where the loop ended
+    there (any status but a pruned one: those stages were recorded where they stopped)."""
+    last = (s.status != Status.PRUNED) & (s.it > 0)
+    stage_x = jnp.where(last, s.stage_x.at[s.stage].set(s.x), s.stage_x)
+    stage_cost = jnp.where(last, s.stage_cost.at[s.stage].set(s.J), s.stage_cost)
+    return dataclasses.replace(s.history, stage_x=stage_x, stage_cost=stage_cost)
 
 
 def _check_array(name, a, shape):
@@ -518,7 +584,7 @@ def _parse_guess(problem: Problem, guess):
     return jnp.zeros((N + 1, n)), ug, False, m
 
 
-def solve(problem: Problem, guess=None, *, options: Optional[Options] = None) -> Solution:
+def solve(problem: Problem, guess=None, *, options: Optional[Options] = None, pruning: Optional[Pruning] = None) -> Solution:
     """Solve ``problem`` with PRONTO; one compiled ``lax.while_loop``.
 
     Args:
@@ -528,12 +594,14 @@ def solve(problem: Problem, guess=None, *, options: Optional[Options] = None) ->
             ``(x (N+1, n), u (N, m))`` (a curve, projected onto the trajectories
             with the regulator), or a previous :class:`Solution` (a warm start).
         options: :class:`Options`.
+        pruning: ``None``, or a :class:`Pruning` (a multi-start's early pruning: the starts
+            already solved; :mod:`pronto_jax.missions.multistart`).
 
     Returns a :class:`Solution`; failures are reported in its ``status``, never
     raised, and the last good iterate is kept.  ``solve`` can be ``jax.vmap``-ped
     over the data of the problem (``x0``, ``T``, ``params``) and the guess.
     """
-    alpha, mu, data, cfg = _prepare(problem, guess, options)
+    alpha, mu, data, cfg = _prepare(problem, guess, options, pruning)
     c = 1 if options is None else int(options.coarse)
     if c > 1:
         _check_factor(problem.N, c, "options.coarse")
@@ -542,7 +610,7 @@ def solve(problem: Problem, guess=None, *, options: Optional[Options] = None) ->
     return _pronto(problem, alpha, mu, data, cfg)
 
 
-def _prepare(problem: Problem, guess, options: Optional[Options]):
+def _prepare(problem: Problem, guess, options: Optional[Options], pruning: Optional[Pruning] = None):
     """``(alpha, mu, data, cfg)`` of a solve: the guess parsed and the options as data and config."""
     if not isinstance(problem, Problem):
         raise ValueError(f"problem: expected a pronto_jax.Problem, got {type(problem).__name__}")
@@ -567,6 +635,7 @@ def _prepare(problem: Problem, guess, options: Optional[Options]):
         polish_tol=jnp.asarray(float(options.tol if options.polish_tol is None else options.polish_tol)),
         stage_advance=jnp.asarray(float(options.stage_advance)),
         theta0=free.initial_theta(problem) if problem.free is not None else jnp.zeros((0,)),
+        **_pruning_data(problem, pruning, len(eps), int(options.barrier_stages)),
     )
     hockey = tuple(bool(b) for b in problem.hockey_mask(k)) if k else ()
     blocks = regulator.weight_blocks(problem.separable, options.weight("Q_r", n), options.weight("R_r", m),
@@ -574,6 +643,27 @@ def _prepare(problem: Problem, guess, options: Optional[Options]):
     cfg = _Config(int(options.max_iter), int(options.max_backtracks), len(eps),
                   options.integrator, bool(from_curve), hockey, options.polish_tol is not None, blocks)
     return alpha, mu, data, cfg
+
+
+def _pruning_data(problem: Problem, pruning: Optional[Pruning], S: int, stages: int) -> dict:
+    """``_Data``'s pruning fields for a schedule of ``S`` stages from a :class:`Pruning` of
+    ``Options.barrier_stages`` (``stages``) ones (none: no reference, no ceiling); a problem
+    without constraints has one stage, the last."""
+    N, n = int(problem.N), int(problem.n_states)
+    if pruning is None:
+        return dict(prune_cost=jnp.full((S,), jnp.inf), prune_x=jnp.full((0, S, N + 1, n), jnp.nan),
+                    prune_scale=jnp.zeros((n,)))
+    if not isinstance(pruning, Pruning):
+        raise ValueError(f"pruning: expected a solver.Pruning, got {type(pruning).__name__}")
+    ceiling, x, scale = (jnp.asarray(a, dtype=float) for a in pruning)
+    if ceiling.shape != (stages,):
+        raise ValueError(f"pruning.ceiling: expected one number per barrier stage (Options.barrier_stages), "
+                         f"shape ({stages},), got shape {ceiling.shape}")
+    if x.ndim != 4 or x.shape[1:] != (stages, N + 1, n):
+        raise ValueError(f"pruning.x: expected shape (R, {stages}, {N + 1}, {n}), got shape {x.shape}")
+    if scale.shape != (n,):
+        raise ValueError(f"pruning.scale: expected shape ({n},), got shape {scale.shape}")
+    return dict(prune_cost=ceiling[stages - S:], prune_x=x[:, stages - S:], prune_scale=scale)
 
 
 def coarse_problem(problem: Problem, guess, c: int):
@@ -666,7 +756,9 @@ def _coarse_start(problem: Problem, alpha, mu, data, cfg: _Config, c: int):
     rollout is not known here, so the coarse iterate is interpolated).
     """
     alpha_c, mu_c = coarsen_guess(alpha, mu, c)
-    coarse = _pronto(problem.replace(N=problem.N // c), alpha_c, mu_c, data, cfg._replace(polish=False))
+    pc = problem.replace(N=problem.N // c)
+    unpruned = data._replace(**_pruning_data(pc, None, cfg.stages, cfg.stages))  # references are the full grid's
+    coarse = _pronto(pc, alpha_c, mu_c, unpruned, cfg._replace(polish=False))
     start = _interpolate(coarse, c)
     if cfg.from_curve:  # a coarse solve that did not converge: the full grid from the guess curve
         start = _fallback(coarse, start, (alpha, mu))

@@ -132,13 +132,13 @@ def free_time_programs(mission: Mission, *, x0=None, goals=None, guess=None, T_b
     g = build.guess(mission, float(prob.T), x0=x0, goals=goals) if guess is None else guess
     opts = time_options(mission)
     check = (programs.check_program, (prob, None), dict(structure=build.structure_of(mission)))
-    direct = [(programs.solve_program, (prob, g), dict(options=opts)), check]
+    direct = [(programs.solve_program, (prob, g, programs.no_pruning(prob, opts)), dict(options=opts)), check]
     hi = float(prob.free[0][2])
     c = 1 if coarse is False or not isinstance(g, tuple) else build.coarse_factor(mission, T=hi, x0=x0, goals=goals)
     if c == 1:
         return prob, direct
     pc, gc = solver.coarse_problem(prob, g, c)
-    chain = [(programs.solve_program, (pc, gc), dict(options=solver.coarse_options(opts))),
+    chain = [(programs.solve_program, (pc, gc, programs.no_pruning(pc, opts)), dict(options=solver.coarse_options(opts))),
              (programs.refine_program, (prob, None, g), dict(options=opts)), check]
     return prob, (chain if coarse or plan.coarse_ready(chain) else direct)
 

@@ -46,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pronto_jax.diff.batch import chunk_size
-from pronto_jax.core.solution import status_name
+from pronto_jax.core.solution import Status, status_name
 from pronto_jax.core import solver
 from pronto_jax.core.solver import coarsen_guess
 from pronto_jax.vehicles import medusa
@@ -474,6 +474,26 @@ POLISH_TRIES = 2
 COARSE_SWEEP_WORK = 2e7
 
 
+#: Early pruning of the sweep's starts (:meth:`_Sweep.pruning`, issue 33).  A start whose cost at
+#: the end of a barrier stage (before the last) is above the cheapest start's at the same stage by
+#: more than ``PRUNE_MARGIN · sqrt(ε_s / ε_0)`` of it is stopped there: the barrier terms' share of
+#: the cost, and with it how far the stages' costs can mis-rank two classes, falls with ε
+#: (measured: ocean_gyre's four starts, stage costs over their final costs spread 25 %, 4 % and
+#: 0.2 % at ε = 1, 0.1, 0.01; the margins are 60 %, 19 % and 6 %).
+PRUNE_MARGIN = 0.6
+#: A start whose iterate comes within this (m) of a solved start's at the end of the same stage,
+#: in every vehicle's position at every grid point, is stopped: it is headed for that start's plan.
+PRUNE_NEAR = 0.25
+#: Early pruning on (False: every start solved to the end, as before issue 33).
+PRUNING = True
+
+
+def prune_margins(options) -> np.ndarray:
+    """The relative margins of :data:`PRUNE_MARGIN` at each barrier stage of ``options``."""
+    eps, _ = options.schedules(True)
+    return PRUNE_MARGIN * np.sqrt(np.asarray(eps) / float(eps[0]))
+
+
 class _Sweep:
     """The multi-start of one mission as single-start programs run start after start.
 
@@ -524,7 +544,8 @@ class _Sweep:
         chain = None
         if self.c > 1:
             pc, gc0 = solver.coarse_problem(self.problem, g0, self.c)
-            chain = [(programs.solve_program, (pc, gc0), dict(options=solver.coarse_options(self.options))),
+            chain = [(programs.solve_program, (pc, gc0, programs.no_pruning(pc, self.options)),
+                      dict(options=solver.coarse_options(self.options))),
                      (programs.refine_program, (self.problem, None, g0), dict(options=self.options)), check]
             if not (coarse or (coarse is None and (plan.coarse_ready(chain) or self._coarse_pays()))):
                 chain, self.c = None, 1  # the full grid until the coarse chain is compiled (as a single plan)
@@ -533,7 +554,8 @@ class _Sweep:
             self.programs = chain
         else:
             self.coarse_problem = self.problem
-            self.programs = [(programs.solve_program, (self.problem, g0), dict(options=self.options)), check]
+            self.programs = [(programs.solve_program, (self.problem, g0, programs.no_pruning(self.problem, self.options)),
+                              dict(options=self.options)), check]
         self.calls = 0  # PRONTO calls: the sweep over the starts is one, each polish another
         self.t0 = time.perf_counter()
         self.run_s = 0.0
@@ -561,14 +583,18 @@ class _Sweep:
         barrier terms; inf where the solve did not converge)."""
         pc = self.coarse_problem
         reached, done, sols, bits = set(), [], [], []
+        refs = []  # (raw cost, class bits, stage iterates, stage costs) of the converged starts
         for k, (st, g) in enumerate(zip(self.starts, self.guesses)):
             if st.kind == "wider" and (self.start_bits(st) & self.aimed).tobytes() in reached:
                 continue
-            args = (pc, solver.coarsen_guess(*g, self.c)) if self.c > 1 else (pc, g)
-            sol = self._run(self.pending[0], *args)
+            guess = solver.coarsen_guess(*g, self.c) if self.c > 1 else g
+            sol = self._run(self.pending[0], pc, guess, self.pruning(refs))
             b = _class_bits(self.structure, pc, np.asarray(sol.x), self.stbd, xp=np, land=self.land) & self.mask
-            if bool(sol.converged):
+            if bool(sol.converged) or int(sol.status) == Status.PRUNED:
                 reached.add((b & self.aimed).tobytes())
+            if bool(sol.converged) and np.isfinite(float(sol.raw_cost)):
+                h = sol.history
+                refs.append((float(sol.raw_cost), b.tobytes(), np.asarray(h.stage_x), np.asarray(h.stage_cost)))
             done.append(k), sols.append(sol), bits.append(b)
         self.calls += 1
         h = [float(np.asarray(s.t)[1] - np.asarray(s.t)[0]) for s in sols]
@@ -576,6 +602,35 @@ class _Sweep:
         score = np.array([float(s.raw_cost) if bool(s.converged) and np.isfinite(float(s.raw_cost)) else np.inf
                           for s in sols])
         return done, sols, np.stack(bits), energy, score
+
+    def pruning(self, refs) -> solver.Pruning:
+        """The early pruning of the next start from the starts solved before it (``refs``, see
+        :meth:`sweep`; :class:`pronto_jax.core.solver.Pruning`): the cheapest converged start's
+        stage costs with :func:`prune_margins` as the ceiling, and the stage iterates of the
+        :data:`programs.PRUNE_REFS` cheapest converged starts of distinct classes as references,
+        compared in the vehicles' positions to :data:`PRUNE_NEAR`."""
+        pr = programs.no_pruning(self.coarse_problem, self.options)
+        if not refs or not PRUNING:
+            return pr
+        ranked, seen = [], set()
+        for r in sorted(refs, key=lambda r: r[0]):
+            if r[1] not in seen:
+                seen.add(r[1])
+                ranked.append(r)
+        S = pr.ceiling.shape[0]
+        raw, _, _, best = ranked[0]
+        best = np.concatenate([np.full(S - best.shape[0], np.nan), best])  # a schedule of fewer stages: its last
+        margin = prune_margins(self.options)
+        ceiling = best + margin * np.maximum(np.abs(best), abs(raw))
+        ceiling = np.where(np.isfinite(ceiling), ceiling, np.inf)
+        ceiling[-1] = np.inf  # the last stage ends converged: nothing is pruned for its cost
+        x = np.array(pr.x)
+        for i, r in enumerate(ranked[:x.shape[0]]):
+            x[i, S - r[2].shape[0]:] = r[2]
+        scale = np.zeros(pr.scale.shape)
+        pos = np.arange(self.mission.n_vehicles)[:, None] * build.NX + np.arange(2)[None]
+        scale[pos.ravel()] = 1.0 / PRUNE_NEAR
+        return solver.Pruning(ceiling, x, scale)
 
     def start_bits(self, start) -> np.ndarray:
         """The class bits (:func:`_class_bits`' layout) of the class a start was built in."""

@@ -53,10 +53,22 @@ def single_jit(problem, guess, *, structure, options):
 
 
 @functools.partial(jax.jit, static_argnames=("options",))
-def solve_program(problem, guess, *, options):
-    """One solve: the first of the two programs of a single plan (:func:`single_program`)."""
+def solve_program(problem, guess, pruning, *, options):
+    """One solve: the first of the two programs of a single plan (:func:`single_program`).
+    ``pruning``: a :class:`pronto_jax.core.solver.Pruning` with room for :data:`PRUNE_REFS`
+    starts (traced; :func:`no_pruning` for a plan's own solve), so that a multi-start's early
+    pruning runs the single plan's executable."""
     TRACE_COUNT["single"] += 1
-    return solve(problem, guess, options=options)
+    return solve(problem, guess, options=options, pruning=pruning)
+
+
+#: Reference starts a multi-start's early pruning compares a start with (solver.Pruning).
+PRUNE_REFS = 2
+
+
+def no_pruning(problem, options) -> solver.Pruning:
+    """The pruning of :func:`solve_program` that prunes nothing."""
+    return solver.no_pruning(problem, options, PRUNE_REFS)
 
 
 @functools.partial(jax.jit, static_argnames=("options",))
@@ -131,11 +143,11 @@ def single_program(mission: Mission, T: float, *, x0=None, goals=None, guess=Non
     c = 1 if search or not isinstance(g, tuple) or coarse is False \
         else build.coarse_factor(mission, T=T, x0=x0, goals=goals)
     check = (check_program, (prob, None), dict(structure=st))
-    direct = [(solve_program, (prob, g), dict(options=opts)), check]
+    direct = [(solve_program, (prob, g, no_pruning(prob, opts)), dict(options=opts)), check]
     if c == 1:
         return direct
     pc, gc = solver.coarse_problem(prob, g, c)
-    chain = [(solve_program, (pc, gc), dict(options=solver.coarse_options(opts))),
+    chain = [(solve_program, (pc, gc, no_pruning(pc, opts)), dict(options=solver.coarse_options(opts))),
              (refine_program, (prob, None, g), dict(options=opts)), check]
     return chain if coarse or coarse_ready(chain) else direct
 

@@ -756,7 +756,8 @@ def _run_one(mission, T, objective, *, search, clock, smooth=False, start=None, 
     else:
         opts = build.options(mission, search=search)
     # the solve and the verification, compiled at once in two threads (plan.start_single)
-    out, (compile_s, run_s) = programs.run_single([(programs.solve_program, (prob, g), dict(options=opts)),
+    out, (compile_s, run_s) = programs.run_single([(programs.solve_program, (prob, g, programs.no_pruning(prob, opts)),
+                                                  dict(options=opts)),
                                                 (_verify_program, (prob, None), dict(structure=st))])
     clock["compile"] = clock.get("compile", 0.0) + compile_s
     clock["solve"] = clock.get("solve", 0.0) + run_s
