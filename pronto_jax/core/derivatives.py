@@ -99,9 +99,14 @@ def _running_grad_step(x, u, tk, eps, delta, p, *, l, c, mask):
     return jax.grad(_running_value, argnums=(0, 1))(x, u, tk, eps, delta, p, l, c, mask)
 
 
-@functools.partial(jax.jit, static_argnames=("l", "c", "mask", "n"))
-def _running_hessian_step(xu, tk, h, eps, delta, p, *, l, c, mask, n):
-    return jax.hessian(lambda z: h * _running_value(z[:n], z[n:], tk, eps, delta, p, l, c, mask))(xu)
+@functools.partial(jax.jit, static_argnames=("l", "c", "mask", "n", "blocks"))
+def _running_hessian_step(xu, tk, h, eps, delta, p, *, l, c, mask, n, blocks=None):
+    def hl(z):
+        return h * _running_value(z[:n], z[n:], tk, eps, delta, p, l, c, mask)
+
+    if isinstance(blocks, discretize.Border):  # the running cost shares the border structure (Problem.border)
+        return discretize.border_hessian(hl, xu, blocks, n)
+    return jax.hessian(hl)(xu)
 
 
 def _per_step(jitted, **static):
@@ -153,7 +158,7 @@ def discretization(problem: Problem, integrator="rk4", hockey=()) -> Discretizat
     def raw_cost(x, u):
         return h * jnp.sum(jax.vmap(l, (0, 0, 0, None))(x[:-1], u, t[:-1], p)) + terminal(x[-1])
 
-    blocks = problem.separable  # static: the separable structure of f (None: dense derivatives)
+    blocks = discretize.structure(problem)  # static: the separable structure of f (None: dense derivatives)
     lin, whess = _per_step((_linearize_step, _weighted_hessian_step), f=f, tab=_ByValue(tab), blocks=blocks)
     rgrad, rhess = _per_step((_running_grad_step, _running_hessian_step), l=l, c=c, mask=mask)
     n = int(problem.n_states)
@@ -167,8 +172,12 @@ def discretization(problem: Problem, integrator="rk4", hockey=()) -> Discretizat
     def running_grad(x, u, tk, eps, delta):
         return rgrad(x, u, tk, eps, delta, p)
 
+    border = blocks if isinstance(blocks, discretize.Border) else None
+
     def running_hessian_at(xu, tk, eps, delta):
-        return rhess(xu, tk, h, eps, delta, p, n=n)
+        if border is None:
+            return rhess(xu, tk, h, eps, delta, p, n=n)
+        return rhess(xu, tk, h, eps, delta, p, n=n, blocks=border)
 
     raw = None if c is None else (lambda x, u, tk: c(x, u, tk, p))
     return Discretization(t, h, step, running, terminal, cost, raw, linearize_at, weighted_hessian_at, raw_cost,

@@ -239,8 +239,117 @@ def block_layout(blocks: tuple, n: int, m: int) -> BlockLayout:
                        x_flat.astype(np.int32), NX, NU)
 
 
+class Border(NamedTuple):
+    """A separable structure with a border (``Problem.border``): ``blocks``, as ``Problem.separable``,
+    whose rows may also depend on the border's ``states`` and ``inputs``; the border's own rows
+    depend only on them.  Blocks and border together partition the states and the inputs."""
+
+    blocks: tuple
+    states: tuple
+    inputs: tuple
+
+
+def structure(problem):
+    """The static structure of ``problem.dynamics`` that the derivatives take: ``None`` (dense),
+    ``problem.separable`` (blocks) or a :class:`Border` (blocks and a border, ``Problem.border``)."""
+    border = getattr(problem, "border", None)
+    if border is None or problem.separable is None:
+        return problem.separable
+    return Border(tuple(problem.separable), tuple(border[0]), tuple(border[1]))
+
+
+class BorderLayout(NamedTuple):
+    """Static index tables for the derivatives of a separable ``f`` with a border (:class:`Border`).
+
+    ``nb`` blocks and the border as block ``nb``, each in one local layout of width
+    ``W = NX + NB + NUo + NS``: slots ``[own states (NX), border states (NB), own inputs (NUo),
+    border inputs (NS)]`` (the border's own slots empty).  A block's rows are its own states in
+    row slots ``0 … NX-1``, the border's rows the border states in slots ``NX … NX+NB-1`` (row slot
+    = state slot, ``R = NX + NB``).  Seed ``c`` has a 1 at slot ``c`` of every block: own slots of
+    different blocks touch disjoint rows, and a border slot is the same index in every block, so
+    ``W`` directional derivatives of the stacked ``f`` give every block's columns.
+
+    ``row_index (nb+1, R)`` / ``z_index (nb+1, W)``: global state / z-index of each row / slot
+    (``n`` / ``n+m`` for an empty one); ``dense_fz (n, n+m)``: each dense entry's flat index in an
+    ``(nb+1, R, W)`` block array (its size off the blocks); ``x_flat (n,)``: each state's flat index
+    in an ``(nb+1, R)`` array; ``private (W,)``: the own slots; ``member (nb+1,)``: False for the
+    border; ``row_valid (nb+1, R)``: rows that hold a state; ``zz_flat (nb+1, W, W)``: each block
+    entry's flat index in an ``(n+m+1, n+m+1)`` array (the last row and column: empty slots)."""
+
+    seeds: np.ndarray
+    row_index: np.ndarray
+    z_index: np.ndarray
+    dense_fz: np.ndarray
+    x_flat: np.ndarray
+    private: np.ndarray
+    member: np.ndarray
+    row_valid: np.ndarray
+    zz_flat: np.ndarray
+    nx: int
+    nbx: int
+
+
+@functools.lru_cache(maxsize=None)
+def border_layout(border: Border, n: int, m: int) -> BorderLayout:
+    """The :class:`BorderLayout` of ``border`` for ``n`` states and ``m`` inputs; ``ValueError``
+    (naming ``border``) unless blocks and border partition ``range(n)`` and ``range(m)``."""
+    blocks = tuple((tuple(int(i) for i in xs), tuple(int(j) for j in us)) for xs, us in border.blocks)
+    bx, bu = tuple(int(i) for i in border.states), tuple(int(j) for j in border.inputs)
+    xs_all = sorted([i for xs, _ in blocks for i in xs] + list(bx))
+    us_all = sorted([j for _, us in blocks for j in us] + list(bu))
+    if xs_all != list(range(n)):
+        raise ValueError(f"border: expected the blocks' and the border's states to partition range({n}), "
+                         f"got {xs_all}")
+    if us_all != list(range(m)):
+        raise ValueError(f"border: expected the blocks' and the border's inputs to partition range({m}), "
+                         f"got {us_all}")
+    nb = len(blocks)
+    NX = max(len(xs) for xs, _ in blocks)
+    NB, NS = len(bx), len(bu)
+    NUo = max(len(us) for _, us in blocks)
+    R, W = NX + NB, NX + NB + NUo + NS
+    row_index = np.full((nb + 1, R), n, dtype=np.int32)
+    z_index = np.full((nb + 1, W), n + m, dtype=np.int32)
+    for b, (xs, us) in enumerate(blocks):
+        row_index[b, :len(xs)] = xs
+        z_index[b, :len(xs)] = xs
+        z_index[b, R:R + len(us)] = [n + j for j in us]
+    for b in range(nb + 1):
+        z_index[b, NX:R] = bx
+        z_index[b, R + NUo:] = [n + j for j in bu]
+    row_index[nb, NX:] = bx
+    seeds = np.zeros((W, n + m))
+    for b in range(nb + 1):
+        for c in range(W):
+            if z_index[b, c] < n + m:
+                seeds[c, z_index[b, c]] = 1.0
+    dense_fz = np.full((n, n + m), (nb + 1) * R * W, dtype=np.int64)
+    x_flat = np.zeros(n, dtype=np.int64)
+    for b in range(nb + 1):
+        for r in range(R):
+            i = row_index[b, r]
+            if i >= n:
+                continue
+            x_flat[i] = b * R + r
+            for c in range(W):
+                j = z_index[b, c]
+                if j < n + m:
+                    dense_fz[i, j] = b * R * W + r * W + c
+    private = np.zeros(W, dtype=bool)
+    private[:NX] = private[R:R + NUo] = True
+    member = np.arange(nb + 1) < nb
+    S = n + m + 1
+    zz_flat = z_index[:, :, None].astype(np.int64) * S + z_index[:, None, :]
+    return BorderLayout(seeds, row_index, z_index, dense_fz.astype(np.int32), x_flat.astype(np.int32), private,
+                        member, row_index < n, zz_flat.astype(np.int32), NX, NB)
+
+
 def _layout_for(blocks, n, m):
-    return None if blocks is None else block_layout(tuple(blocks), n, m)
+    if blocks is None:
+        return None
+    if isinstance(blocks, Border):
+        return border_layout(blocks, n, m)
+    return block_layout(tuple(blocks), n, m)
 
 
 def _gather_pad(a, index, axis):
@@ -261,6 +370,14 @@ def _block_jacobian(f, x, u, t, params, lay: BlockLayout):
     seeds = jnp.asarray(lay.seeds, dtype=x.dtype)
     Y = jax.vmap(lambda sd: jax.jvp(lambda xx, uu: f(xx, uu, t, params), (x, u), (sd[:n], sd[n:]))[1])(seeds)
     return jnp.moveaxis(_gather_pad(Y, lay.x_index, 1), 0, -1)  # Y[c, x_index[b, r]] -> (nb, NX, W)
+
+
+def _border_jacobian(f, x, u, t, params, lay: BorderLayout):
+    """Every block's rows of ``f_z`` (the border's last) as ``(nb+1, R, W)``: ``W`` coloured JVPs."""
+    n = x.shape[0]
+    seeds = jnp.asarray(lay.seeds, dtype=x.dtype)
+    Y = jax.vmap(lambda sd: jax.jvp(lambda xx, uu: f(xx, uu, t, params), (x, u), (sd[:n], sd[n:]))[1])(seeds)
+    return jnp.moveaxis(_gather_pad(Y, lay.row_index, 1), 0, -1)  # Y[c, row_index[b, r]] -> (nb+1, R, W)
 
 
 class Stages(NamedTuple):
@@ -309,6 +426,19 @@ def rk_linearize(f, x, u, t, h, params, tab: Tableau, blocks=None):
 
         def matmul(a, b):
             return a @ b
+    elif isinstance(lay, BorderLayout):
+        nb1, R = lay.row_index.shape
+        W = lay.z_index.shape[1]
+        top0 = jnp.asarray(np.eye(R, W)[None] * lay.row_valid[:, :, None], dtype=x.dtype)  # (nb+1, R, W)
+        bottom = jnp.broadcast_to(jnp.eye(W - R, W, R, dtype=x.dtype), (nb1, W - R, W))
+        member = jnp.asarray(lay.member, dtype=x.dtype)[:, None, None]
+        border_rows = jnp.asarray(np.arange(R) >= lay.nx, dtype=x.dtype)[:, None]
+
+        def fz_at(Xi, ti):
+            return _border_jacobian(f, Xi, u, ti, params, lay)
+
+        def matmul(a, b):
+            return jnp.einsum("bij,bjk->bik", a, b)
     else:
         nb, NX, NU = lay.x_index.shape[0], lay.nx, lay.nu
         top0 = jnp.broadcast_to(jnp.eye(NX, NX + NU, dtype=x.dtype), (nb, NX, NX + NU))
@@ -325,7 +455,10 @@ def rk_linearize(f, x, u, t, h, params, tab: Tableau, blocks=None):
     fzs = jax.vmap(fz_at)(jnp.stack(Xs), t + jnp.asarray(tab.c, x.dtype) * h)
     Js, Gs = [], []
     for i in range(s):
-        Ji = jnp.concatenate([_combine(tab, h, i, top0, Gs), bottom], axis=-2)
+        rows = _combine(tab, h, i, top0, Gs)
+        if isinstance(lay, BorderLayout):  # every block's border rows are the border's own
+            rows = rows * member + rows[-1][None] * border_rows
+        Ji = jnp.concatenate([rows, bottom], axis=-2)
         Js.append(Ji), Gs.append(matmul(fzs[i], Ji))
     AB = top0 + h * sum(float(tab.b[i]) * Gs[i] for i in range(s) if tab.b[i] != 0.0)
     if lay is not None:
@@ -349,6 +482,8 @@ def rk_weighted_hessian(f, stages: Stages, u, t, h, params, tab: Tableau, q, blo
     m = u.shape[-1]
     s = len(tab.b)
     lay = _layout_for(blocks, n, m)
+    if isinstance(lay, BorderLayout):
+        return _border_weighted_hessian(f, stages, u, t, h, params, tab, q, lay)
     if lay is None:
         qq = q
 
@@ -388,6 +523,84 @@ def rk_weighted_hessian(f, stages: Stages, u, t, h, params, tab: Tableau, q, blo
     H = jax.vmap(block_hessian)(z, tc, mu_dense)  # (s, nb, W, W)
     Wb = jnp.einsum("sbai,sbac,sbcj->bij", stages.J, H, stages.J)
     return _to_dense(Wb, lay.dense_zz)
+
+
+def _border_weighted_hessian(f, stages: Stages, u, t, h, params, tab: Tableau, q, lay: BorderLayout):
+    """:func:`rk_weighted_hessian` for a separable ``f`` with a border (:class:`BorderLayout`).
+
+    The stage adjoints block by block: a block's own rows from its own rows of ``f_xᵀμ``, the
+    border's rows from the sum over every block's border columns.  The Hessian of
+    ``μᵀf = Σ_b μ_bᵀ f_b(own_b, border) + μ_βᵀ f_β(border)`` from ``W`` coloured Hessian-vector
+    products: a block's own rows are exact (blocks do not couple), its border rows against its own
+    columns by symmetry, and the border-border part (the sum over all blocks) goes to the border
+    block alone; ``Σ_i J_iᵀ H_i J_i`` block by block, added into the dense result."""
+    n = stages.X.shape[-1]
+    m = u.shape[-1]
+    s = len(tab.b)
+    dt = stages.X.dtype
+    R = lay.row_index.shape[1]
+    qq = _gather_pad(q, lay.row_index, 0)  # (nb+1, R)
+    own_rows = jnp.asarray(lay.row_valid & lay.member[:, None] & (np.arange(R) < lay.nx)[None], dtype=dt)
+    border_rows = jnp.asarray(np.arange(R) >= lay.nx, dtype=dt)
+
+    def fx_t_mu(fz, mu):
+        v = jnp.einsum("bri,br->bi", fz[:, :, :R], mu)  # (nb+1, R): columns in state slots
+        return (v * own_rows).at[-1].add(jnp.sum(v, axis=0) * border_rows)
+
+    mus = [None] * s
+    for i in reversed(range(s)):
+        mu = h * float(tab.b[i]) * qq
+        for j in range(i + 1, s):
+            if tab.a[j, i] != 0.0:
+                mu = mu + (h * tab.a[j, i]) * fx_t_mu(stages.fz[j], mus[j])
+        mus[i] = mu
+    mu = jnp.stack(mus)
+
+    def weighted_f(z, ti, mu_i):
+        return mu_i @ f(z[:n], z[n:], ti, params)
+
+    z = jnp.concatenate([stages.X, jnp.broadcast_to(u, (s,) + u.shape)], axis=1)
+    tc = t + jnp.asarray(tab.c) * h
+    grad = jax.grad(weighted_f)
+
+    mu_dense = mu.reshape(s, -1)[:, lay.x_flat]  # (s, n)
+    H = jax.vmap(lambda zi, ti, mu_i: _border_blocks_hessian(lambda zz: grad(zz, ti, mu_i), zi, lay))(z, tc, mu_dense)
+    Wb = jnp.einsum("sbai,sbac,sbcj->bij", stages.J, H, stages.J)  # (nb+1, W, W)
+    return _border_dense(Wb, lay, n + m)
+
+
+def _border_blocks_hessian(grad, z, lay: BorderLayout):
+    """The blocks ``(nb+1, W, W)`` of the Hessian of a scalar with the border structure (a sum of
+    terms each in one block's and the border's variables), from ``W`` coloured Hessian-vector
+    products of its gradient ``grad`` at ``z``: a block's own rows are exact (blocks do not
+    couple), its border rows against its own columns by symmetry, and the border-border part
+    (the sum over the blocks) goes to the border block alone; :func:`_border_dense` adds them up."""
+    dt = z.dtype
+    seeds = jnp.asarray(lay.seeds, dtype=dt)
+    p = jnp.asarray(lay.private, dtype=dt)
+    member = jnp.asarray(lay.member, dtype=dt)[:, None, None]
+    Y = jax.vmap(lambda sd: jax.jvp(grad, (z,), (sd,))[1])(seeds)
+    raw = jnp.moveaxis(_gather_pad(Y, lay.z_index, 1), 0, -1)  # raw[b, a, c] = Y[c, z_index[b, a]]
+    rp = raw * p[:, None]  # own rows: exact
+    hm = rp + jnp.swapaxes(rp, -1, -2) * (1.0 - p)[:, None]  # shared rows x own columns by symmetry
+    hb = raw * ((1.0 - p)[:, None] * (1.0 - p)[None, :])  # the border block: shared x shared (the sum)
+    return member * hm + (1.0 - member) * hb
+
+
+def _border_dense(Hb, lay: BorderLayout, nz: int):
+    """The dense ``(nz, nz)`` sum of the blocks ``Hb (nb+1, W, W)`` at their z-indices."""
+    S = nz + 1
+    dense = jnp.zeros((S * S,), Hb.dtype).at[lay.zz_flat.reshape(-1)].add(Hb.reshape(-1))
+    return dense.reshape(S, S)[:nz, :nz]
+
+
+def border_hessian(fun, z, border: Border, n: int):
+    """``∇²fun(z)`` ``(n+m, n+m)`` of a scalar ``fun`` of ``z = (x, u)`` that is a sum of terms each
+    in one block's and the border's variables (:class:`Border`; the running cost and barriers of
+    a problem with ``Problem.border``), from ``W`` coloured Hessian-vector products."""
+    nz = z.shape[0]
+    lay = border_layout(border, n, nz - n)
+    return _border_dense(_border_blocks_hessian(jax.grad(fun), z, lay), lay, nz)
 
 
 def stability_polynomial(tab: Tableau) -> np.ndarray:

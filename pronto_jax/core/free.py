@@ -235,7 +235,7 @@ def theta_terms(problem, disc, x, u, theta, q_next, eps, delta, hessian=True, st
         return d.h * d.running(xk, uk, tk_tau * pt.T, eps, delta)
 
     cs = jnp.asarray(c, dt)
-    lay = None if stages is None else discretize._layout_for(problem.separable, n, m)
+    lay = None if stages is None else discretize._layout_for(discretize.structure(problem), n, m)
 
     def theta_jacobian(yi, tk_tau, ci):  # ∂g/∂θ (n, p) at one stage
         return jax.jacfwd(lambda th: stage_fn(jnp.concatenate([yi[:n + m], th]), tk_tau, ci))(yi[n + m:])

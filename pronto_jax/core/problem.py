@@ -39,18 +39,30 @@ def _as_data(v):
     return v
 
 
-def _index_list(v, what):
+def _index_list(v, what, arg="separable"):
     if isinstance(v, (str, bytes, dict)) or not hasattr(v, "__iter__"):
-        raise ValueError(f"separable: expected {what} as a sequence of integers, got {v!r}")
+        raise ValueError(f"{arg}: expected {what} as a sequence of integers, got {v!r}")
     out = []
     for i in v:
         if isinstance(i, (bool, np.bool_)) or not isinstance(i, (int, np.integer)):
-            raise ValueError(f"separable: expected {what} as a sequence of integers, got {v!r}")
+            raise ValueError(f"{arg}: expected {what} as a sequence of integers, got {v!r}")
         out.append(int(i))
     return tuple(out)
 
 
-def _check_separable_arg(separable, n: int, m: Optional[int]):
+def _check_border_arg(border, separable):
+    """``border`` validated and made hashable: ``(states, inputs)`` int tuples (None: no border)."""
+    if border is None:
+        return None
+    if separable is None:
+        raise ValueError("border: expected separable blocks beside it (a border borders blocks), got separable=None")
+    if isinstance(border, (str, bytes, dict)) or not hasattr(border, "__len__") or len(border) != 2:
+        raise ValueError(f"border: expected a pair (state_indices, input_indices), got {border!r}")
+    return (_index_list(border[0], "the border's state indices", "border"),
+            _index_list(border[1], "the border's input indices", "border"))
+
+
+def _check_separable_arg(separable, n: int, m: Optional[int], border=None):
     """``separable`` validated and made hashable: a tuple of ``(states, inputs)`` int tuples.
 
     Hashable because it is static: part of the pytree's aux data (the jit cache key).
@@ -73,15 +85,16 @@ def _check_separable_arg(separable, n: int, m: Optional[int]):
         blocks.append((xs, us))
     if not blocks:
         raise ValueError("separable: expected at least one block, got an empty sequence")
-    xs = sorted(i for blk in blocks for i in blk[0])
-    us = sorted(j for blk in blocks for j in blk[1])
+    xs = sorted([i for blk in blocks for i in blk[0]] + list(border[0] if border else ()))
+    us = sorted([j for blk in blocks for j in blk[1]] + list(border[1] if border else ()))
+    with_border = " or the border" if border else ""
     if xs != list(range(n)):
         raise ValueError(f"separable: expected the state indices to partition range({n}) (every state of "
-                         f"x0 in exactly one block), got {xs}")
+                         f"x0 in exactly one block{with_border}), got {xs}")
     mm = len(us) if m is None else m
     if us != list(range(mm)):
         raise ValueError(f"separable: expected the input indices to partition range({mm}) (every input in "
-                         f"exactly one block), got {us}")
+                         f"exactly one block{with_border}), got {us}")
     return tuple(blocks)
 
 
@@ -145,6 +158,15 @@ class Problem:
             O(V²) or worse for V stacked vehicles).  The declaration is trusted: if
             ``f`` is *not* separable so, the derivatives (and hence the solve) are
             wrong; :func:`check_separable` tests it at given points.
+        border: optional ``(state_indices, input_indices)`` beside ``separable``: states and
+            inputs that every block's rows may depend on too, whose own rows depend only on
+            them (an arrow structure: e.g. a reference and the copies of a vehicle that track it,
+            :mod:`pronto_jax.missions.robust`).  Blocks and border then partition the states and
+            inputs; the derivatives take ``W`` = own + border states and inputs coloured
+            directions, block by block, the border's part summed over the blocks.  The
+            declaration covers the running cost and the constraints too: each of their terms
+            depends on one block's and the border's variables (no term couples two blocks), so
+            the running cost's Hessian is coloured the same way.
         terminal_constraints: optional ``g(x, params) -> (r,)`` on the final state,
             feasible where every entry is ``>= 0`` (scaled to order one); they enter
             the terminal cost as ``ε Σ_j β_δ(g_j)`` at the solver's barrier ``ε, δ``
@@ -178,6 +200,7 @@ class Problem:
         separable=None,
         terminal_constraints: Optional[Callable] = None,
         free=None,
+        border=None,
     ):
         for name, fn in (("dynamics", dynamics), ("running_cost", running_cost), ("terminal_cost", terminal_cost)):
             if not callable(fn):
@@ -223,7 +246,8 @@ class Problem:
         self.params = jax.tree.map(_as_data, params)
         self.n_inputs = n_inputs
         self.hockey_stick = hockey_stick if isinstance(hockey_stick, bool) else tuple(bool(b) for b in hockey_stick)
-        self.separable = _check_separable_arg(separable, self.n_states, n_inputs)
+        self.border = _check_border_arg(border, separable)
+        self.separable = _check_separable_arg(separable, self.n_states, n_inputs, self.border)
         self.terminal_constraints = terminal_constraints
         from pronto_jax.core.free import check_free  # (free imports descent, which imports nothing of ours)
         self.free = check_free(free, self.params)
@@ -311,7 +335,8 @@ class Problem:
     def tree_flatten(self):
         children = (self.x0, self.T, self.params)
         aux = (self.dynamics, self.running_cost, self.terminal_cost, self.constraints,
-               self.N, self.n_inputs, self.hockey_stick, self.separable, self.terminal_constraints, self.free)
+               self.N, self.n_inputs, self.hockey_stick, self.separable, self.terminal_constraints, self.free,
+               self.border)
         return children, aux
 
     @classmethod
@@ -319,7 +344,7 @@ class Problem:
         obj = object.__new__(cls)  # no validation: leaves may be tracers or placeholders
         obj.x0, obj.T, obj.params = children
         (obj.dynamics, obj.running_cost, obj.terminal_cost, obj.constraints,
-         obj.N, obj.n_inputs, obj.hockey_stick, obj.separable, obj.terminal_constraints, obj.free) = aux
+         obj.N, obj.n_inputs, obj.hockey_stick, obj.separable, obj.terminal_constraints, obj.free, obj.border) = aux
         return obj
 
     def replace(self, **changes) -> "Problem":
@@ -328,7 +353,7 @@ class Problem:
             dynamics=self.dynamics, running_cost=self.running_cost, terminal_cost=self.terminal_cost,
             x0=self.x0, T=self.T, N=self.N, params=self.params, constraints=self.constraints,
             n_inputs=self.n_inputs, hockey_stick=self.hockey_stick, separable=self.separable,
-            terminal_constraints=self.terminal_constraints, free=self.free,
+            terminal_constraints=self.terminal_constraints, free=self.free, border=self.border,
         )
         unknown = set(changes) - set(kwargs)
         if unknown:
@@ -341,7 +366,8 @@ class Problem:
                 f"constraints={'yes' if self.constraints else 'no'}"
                 + (", terminal constraints" if self.terminal_constraints else "")
                 + (f", free={[f[0] for f in self.free]}" if self.free else "")
-                + (f", separable={len(self.separable)} blocks" if self.separable else "") + ")")
+                + (f", separable={len(self.separable)} blocks" if self.separable else "")
+                + (f", border={len(self.border[0])} states" if self.border else "") + ")")
 
 
 def check_separable(problem: Problem, x, u, t=0.0, *, rtol: float = 1e-12):
@@ -362,10 +388,12 @@ def check_separable(problem: Problem, x, u, t=0.0, *, rtol: float = 1e-12):
         raise ValueError(f"u: expected as many points as x ({x.shape[0]}), got {u.shape[0]}")
     n, m = x.shape[1], u.shape[1]
     t = jnp.broadcast_to(jnp.asarray(t, dtype=jnp.float64), (x.shape[0],))
-    lay = discretize.block_layout(problem.separable, n, m)
+    lay = discretize._layout_for(discretize.structure(problem), n, m)
     jac = jax.jit(jax.vmap(jax.jacfwd(lambda z, tt, p: problem.dynamics(z[:n], z[n:], tt, p)), (0, 0, None)))
     fz = np.asarray(jac(jnp.concatenate([x, u], axis=1), t, problem.params))
-    off = lay.dense_fz == lay.x_index.size * (lay.nx + lay.nu)
+    pad = (lay.row_index.size * lay.z_index.shape[1] if isinstance(lay, discretize.BorderLayout)
+           else lay.x_index.size * (lay.nx + lay.nu))  # the index of the zero appended off the blocks
+    off = lay.dense_fz == pad
     worst = float(np.max(np.abs(fz[:, off]), initial=0.0))
     scale = float(np.max(np.abs(fz), initial=0.0))
     if not np.isfinite(worst) or worst > rtol * max(scale, 1e-300):
