@@ -90,6 +90,41 @@ def test_mission_map_artists(solved):
     assert ax.get_xlabel() == "x (m)" and ax.get_ylabel() == "y (m)"
 
 
+def test_a_geographic_mission_is_drawn_as_a_chart(solved):
+    """x north, y east (NED) drawn east across and north up: the same plan, every point of it
+    swapped, so that a vehicle heading east (ψ = 90°) points right on the chart and one turning
+    clockwise seen from above (ψ growing) turns clockwise on the page."""
+    import dataclasses
+    from pronto_jax.ocean.geo import Geo
+    geo = dataclasses.replace(solved, mission=solved.mission.replace(geo=Geo((38.66, -9.33))))
+    assert plot.north_up(geo.mission) and not plot.north_up(solved.mission)
+    ax = plot.mission_map(geo).axes[0]
+    plain = plot.mission_map(solved).axes[0]
+    (line,) = _by_gid(ax.lines, "trajectory")
+    np.testing.assert_allclose(line.get_xydata(), solved.x[0, :, [1, 0]].T)  # (east, north)
+    (body,) = [p for p in _by_gid(ax.patches, "obstacle") if isinstance(p, Circle)]
+    assert tuple(body.center) == pytest.approx(solved.mission.obstacles[0].center[::-1])
+    chart_hulls = [p.get_xy() for p in _by_gid(ax.patches, "hull")]
+    plain_hulls = [p.get_xy() for p in _by_gid(plain.patches, "hull")]
+    assert len(chart_hulls) == len(plain_hulls) >= 5
+    for a, b in zip(chart_hulls, plain_hulls):
+        np.testing.assert_allclose(a, b[:, ::-1])
+    # a bow at ψ = 90° (east) is to the right of the stern on the chart
+    hull = plot.hull_outline(0.0, 0.0, math.pi / 2)[:, ::-1]
+    assert hull[0, 0] == pytest.approx(0.5) and hull[0, 1] == pytest.approx(0.0, abs=1e-12)
+    q = next(c for c in ax.collections if isinstance(c, Quiver))
+    from pronto_jax.ocean.values import current_at
+    east, north = q.X.ravel(), q.Y.ravel()  # each arrow at (east, north) is the current there, (east, north)
+    v = current_at(solved.mission.current, north, east, np.zeros(east.size))
+    np.testing.assert_allclose(q.U, v[:, 1], atol=1e-12)
+    np.testing.assert_allclose(q.V, v[:, 0], atol=1e-12)
+    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()  # the whole plan on the chart: east across, north up
+    east, north = solved.x[0, :, 1], solved.x[0, :, 0]
+    assert x0 < east.min() and east.max() < x1 and y0 < north.min() and north.max() < y1
+    assert ax.get_aspect() == 1.0
+    assert ax.get_xlabel() == "y east (m)" and ax.get_ylabel() == "x north (m)"
+
+
 def test_hull_outline_points_along_heading():
     for psi in (0.0, math.pi / 2, math.pi, -2.0):
         hull = plot.hull_outline(3.0, -1.0, psi)

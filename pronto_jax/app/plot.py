@@ -4,7 +4,9 @@ Every function takes a :class:`pronto_jax.missions.MissionResult` (or, for
 :func:`tradeoff`, the dict of :func:`pronto_jax.missions.tradeoff`), draws on
 ``ax`` when given (else on a new figure) and returns the Figure.
 
-- :func:`mission_map`        paths in the (x across, y up) plane, hulls, obstacles, current
+- :func:`mission_map`        paths in the (x across, y up) plane, hulls, obstacles, current; a
+                             mission in geographic coordinates (``[geo]``: x north, y east) as a
+                             chart, east across and north up
 - :func:`propeller_speeds`   n_ps, n_sb (rps) against t, with the limits 1 and 75 rps
 - :func:`tradeoff`           minimum energy (Wh) against the final time T (s)
 - :func:`vehicle_distances`  distance between every pair of vehicles against t, with D_v
@@ -39,6 +41,74 @@ HULL = np.array([[0.5, 0.0], [0.25, 0.15], [-0.5, 0.15], [-0.5, -0.15], [0.25, -
 
 
 # -- helpers -----------------------------------------------------------------------------------
+class _NorthUp:
+    """An Axes that draws the local frame of a geographic mission (x north, y east: NED) as a
+    chart, east across and north up: every drawing call gets its two coordinates swapped (and
+    vectors their two components), limits and labels the other axis's.  Drawn directly, x across
+    and y up, such a map is the mirror image of the sea (headings turning the wrong way round).
+    The artists are the Axes' own (``fig.axes[0]``); anything else is passed through."""
+
+    def __init__(self, ax):
+        self._ax = ax
+
+    def __getattr__(self, name):
+        return getattr(self._ax, name)
+
+    @property
+    def axes(self):
+        return self._ax
+
+    def plot(self, x, y, *args, **kw):
+        return self._ax.plot(y, x, *args, **kw)
+
+    def scatter(self, x, y, *args, **kw):
+        return self._ax.scatter(y, x, *args, **kw)
+
+    def quiver(self, X, Y, U, V, *args, **kw):
+        return self._ax.quiver(Y, X, V, U, *args, **kw)
+
+    def pcolormesh(self, X, Y, C, *args, **kw):
+        return self._ax.pcolormesh(Y, X, C, *args, **kw)
+
+    def contourf(self, X, Y, Z, *args, **kw):
+        return self._ax.contourf(Y, X, Z, *args, **kw)
+
+    def add_patch(self, patch):
+        if isinstance(patch, Circle):
+            patch.center = tuple(patch.center)[::-1]
+        elif isinstance(patch, Polygon):
+            patch.set_xy(np.asarray(patch.get_xy())[:, ::-1])
+        return self._ax.add_patch(patch)
+
+    def set_xlim(self, *lim):
+        return self._ax.set_ylim(*lim)
+
+    def set_ylim(self, *lim):
+        return self._ax.set_xlim(*lim)
+
+    def set_xlabel(self, label, **kw):
+        return self._ax.set_ylabel("x north (m)" if label == "x (m)" else label, **kw)
+
+    def set_ylabel(self, label, **kw):
+        return self._ax.set_xlabel("y east (m)" if label == "y (m)" else label, **kw)
+
+
+def _view(ax, north_up: bool):
+    """``ax`` as drawn in (:class:`_NorthUp` for a geographic frame)."""
+    return _NorthUp(ax) if north_up else ax
+
+
+def _real(ax):
+    """The matplotlib Axes behind a :func:`_view`."""
+    return ax._ax if isinstance(ax, _NorthUp) else ax
+
+
+def north_up(mission) -> bool:
+    """Whether the maps of ``mission`` are drawn as a chart (east across, north up): its frame is
+    geographic (``[geo]``: x north, y east)."""
+    return getattr(mission, "geo", None) is not None
+
+
 def _figure(ax, size=(7.0, 4.5)):
     """(fig, ax): ``ax``'s figure, or a new Agg figure with one axes."""
     if ax is not None:
@@ -148,7 +218,7 @@ def grid_field(ax, current, bounds, *, t=0.0, n=(120, 80), arrows=(21, 13), vmax
     mesh = ax.pcolormesh(X, Y, speed, cmap=cmocean.cm.speed, vmin=0.0, vmax=max(vmax, 1e-6), shading="gouraud",
                          gid="speed", zorder=0, alpha=0.85)
     if colorbar:
-        ax.figure.colorbar(mesh, ax=ax, shrink=0.8, pad=0.02, label="current speed (m/s)")
+        ax.figure.colorbar(mesh, ax=_real(ax), shrink=0.8, pad=0.02, label="current speed (m/s)")
     # the coast is the zero level of the (smooth) signed distance, not the staircase of samples
     lm = ax.contourf(X, Y, np.minimum(d, 1e9), levels=[min(float(d.min()), -1.0) - 1.0, 0.0], colors=["#c8b88a"],
                      zorder=1)
@@ -162,13 +232,16 @@ def grid_field(ax, current, bounds, *, t=0.0, n=(120, 80), arrows=(21, 13), vmax
 
 def current_map(current, ax=None, *, t=0.0, bounds=None, title=None):
     """A gridded current (a ``Current`` of kind "grid") at time ``t`` s on its whole grid (or
-    ``bounds = (x0, x1, y0, y1)``): speed, arrows and land, x across, y up."""
+    ``bounds = (x0, x1, y0, y1)``): speed, arrows and land, x across, y up; a geographic grid
+    (latitude and longitude) as a chart, east across and north up."""
     if current.kind != "grid":
         raise ValueError(f"current: current_map draws gridded currents, got kind {current.kind!r}")
     f = current.field
     bounds = f.bounds if bounds is None else bounds
+    chart = f is not None and f.lat is not None  # a geographic grid: x north, y east
     aspect = (bounds[3] - bounds[2]) / (bounds[1] - bounds[0])
-    fig, ax = _figure(ax, (7.5, float(np.clip(6.0 * aspect, 2.5, 7.0)) + 0.8))
+    fig, ax = _figure(ax, (7.5, float(np.clip(6.0 * (1.0 / aspect if chart else aspect), 2.5, 7.0)) + 0.8))
+    ax = _view(ax, chart)
     grid_field(ax, current, bounds, t=t)
     ax.set_aspect("equal", adjustable="box")
     ax.set_xlim(bounds[0], bounds[1])
@@ -180,7 +253,7 @@ def current_map(current, ax=None, *, t=0.0, bounds=None, title=None):
     return fig
 
 
-def _bounds(result, pad=3.0, min_aspect=0.35):
+def _bounds(result, pad=3.0, min_aspect=0.35, chart=False):
     pts = [result.x[:, :, :2].reshape(-1, 2)]
     for v in result.mission.vehicles:
         pts.append(np.array([v.start[:2], v.goal[:2]]))
@@ -194,11 +267,19 @@ def _bounds(result, pad=3.0, min_aspect=0.35):
         pts.append(vs.position(np.linspace(0.0, float(result.T), 80)))
     p = np.concatenate(pts)
     lo, hi = p.min(axis=0) - pad, p.max(axis=0) + pad
-    w, h = hi - lo
+    a, b = (1, 0) if chart else (0, 1)  # across, up as drawn (a chart draws y across)
+    w, h = hi[a] - lo[a], hi[b] - lo[b]
     if h < min_aspect * w:  # a thin strip: show more of the water (and the current) around it
-        mid = 0.5 * (lo[1] + hi[1])
-        lo[1], hi[1] = mid - 0.5 * min_aspect * w, mid + 0.5 * min_aspect * w
+        mid = 0.5 * (lo[b] + hi[b])
+        lo[b], hi[b] = mid - 0.5 * min_aspect * w, mid + 0.5 * min_aspect * w
+    elif w < TALL * h:  # a tall one too (a route to the north on a chart): not a sliver beside its legend
+        mid = 0.5 * (lo[a] + hi[a])
+        lo[a], hi[a] = mid - 0.5 * TALL * h, mid + 0.5 * TALL * h
     return lo[0], hi[0], lo[1], hi[1]
+
+
+#: A map is at least this wide for its height (:func:`_bounds`).
+TALL = 0.6
 
 
 # -- figures -----------------------------------------------------------------------------------
@@ -218,13 +299,17 @@ def mission_map(result, ax=None, *, hulls: int = 9, hull_scale: float = 1.0, cur
     """
     m = result.mission
     names = vehicle_names(m)
-    bounds = _bounds(result)
+    chart = north_up(m)
+    bounds = _bounds(result, chart=chart)
     aspect = (bounds[3] - bounds[2]) / (bounds[1] - bounds[0])
+    if chart:  # drawn across is y
+        aspect = 1.0 / aspect
     own = ax is None
     w = 6.2  # axes size (in) at equal aspect; the figure adds room for the labels and the legend
     h = float(np.clip(w * aspect, 2.0, 6.2))
     w = h / aspect
     fig, ax = _figure(ax, (w + 2.1, h + 0.9))
+    ax = _view(ax, chart)
     if current:
         _current_field(ax, m.current, bounds)
     for j, o in enumerate(m.obstacles):
@@ -292,6 +377,7 @@ def mission_map(result, ax=None, *, hulls: int = 9, hull_scale: float = 1.0, cur
     ax.set_ylabel("y (m)")
     ax.set_title(_title(result) if title is None else title, fontsize=10)
     ax.grid(True, lw=0.3, alpha=0.5)
+    ax = _real(ax)
     if legend:
         handles, labels = ax.get_legend_handles_labels()
         order = sorted(range(len(labels)), key=lambda k: labels[k] not in names)  # vehicles first
@@ -533,12 +619,15 @@ def animate(result, path, fps: int = 10, *, frames: int = 60, dpi: int = 80, hul
     fig = mission_map(result, hulls=0, trajectory_alpha=0.25, legend=False)
     ax = fig.axes[0]
     m = result.mission
+    chart = north_up(m)
+    sw = (lambda p: tuple(p)[::-1]) if chart else tuple  # the local frame's point as drawn
     movers = [(o, [p for p in ax.patches if getattr(p, "get_gid", lambda: None)() in ("obstacle", "safety")
-                   and tuple(np.round(p.center, 12)) == tuple(np.round(o.center, 12))]) for o in m.obstacles if o.moving]
+                   and tuple(np.round(p.center, 12)) == tuple(np.round(sw(o.center), 12))]) for o in m.obstacles if o.moving]
     field_art = None
     if m.current.kind == "grid" and m.current.field is not None and not m.current.field.steady:
         field_art = [a for a in ax.collections if a.get_gid() in ("speed", "current")]
-        bounds = (ax.get_xlim()[0], ax.get_xlim()[1], ax.get_ylim()[0], ax.get_ylim()[1])
+        lim = (*ax.get_xlim(), *ax.get_ylim())
+        bounds = (*lim[2:], *lim[:2]) if chart else lim
     V, N1 = result.x.shape[0], result.x.shape[1]
     idx = np.unique(np.linspace(0, N1 - 1, max(2, int(frames))).round().astype(int))
     trails = [ax.plot([], [], color=_color(i), lw=2.0, gid="trail")[0] for i in range(V)]
@@ -552,12 +641,14 @@ def animate(result, path, fps: int = 10, *, frames: int = 60, dpi: int = 80, hul
     def draw(k):
         for i in range(V):
             xi = result.x[i]
-            trails[i].set_data(xi[:k + 1, medusa.IX], xi[:k + 1, medusa.IY])
-            boats[i].set_xy(hull_outline(xi[k, medusa.IX], xi[k, medusa.IY], xi[k, medusa.IPSI], hull_scale))
+            path = (xi[:k + 1, medusa.IX], xi[:k + 1, medusa.IY])
+            trails[i].set_data(*(path[::-1] if chart else path))
+            hull = hull_outline(xi[k, medusa.IX], xi[k, medusa.IY], xi[k, medusa.IPSI], hull_scale)
+            boats[i].set_xy(hull[:, ::-1] if chart else hull)
         clock.set_text(f"t = {result.t[k]:5.1f} s")
         for o, patches in movers:
             for patch in patches:
-                patch.center = tuple(o.position(float(result.t[k])))
+                patch.center = sw(o.position(float(result.t[k])))
         if field_art:
             _, _, vx, vy, _ = _grid_samples(m.current, bounds, float(result.t[k]), (120, 80), mask=False)
             _, _, ua, va, _ = _grid_samples(m.current, bounds, float(result.t[k]), (21, 13))
