@@ -29,6 +29,15 @@ vehicles whose guess paths (the default guess's, at the same times) never come w
 plan's verification measures every pair all the same, and a culled pair that the plan brings
 within :data:`CLOSE` · D_v is put back: the mission is solved again with every pair
 (:func:`pronto_jax.missions.fleet.after_solve`; the message says so).
+
+Obstacle culling, the same for far obstacles (the same ``tuning.cull_distance``, here in the
+obstacle's own safety radius ``D_obs = radius + safety``): an obstacle whose centre (where it is
+at the time, for a moving one) stays more than ``cull_distance · D_obs`` from every vehicle's
+guess path and straight route, and that is no multi-start decision (with ``tuning.starts > 1``:
+outside every route's corridor, :func:`pronto_jax.missions.multistart.decisions`), is no constraint
+(:func:`kept_obstacles`): the mission is solved without it, the plan checked against every
+obstacle on the grid and in the re-simulation, and solved again with every obstacle when it comes
+within :data:`CLOSE` · D_obs of a culled one (:func:`pronto_jax.missions.fleet.solve_culled`).
 """
 from __future__ import annotations
 
@@ -119,6 +128,42 @@ def kept_pairs(mission, paths) -> Optional[tuple]:
         if near < k * Dv:
             kept.append((i, j))
     return None if len(kept) == len(every) else tuple(kept)
+
+
+def kept_obstacles(mission, paths, decided=()) -> Optional[tuple]:
+    """The obstacles (indices into ``mission.obstacles``) kept as constraints, or None for every
+    obstacle (none culled: no obstacles, ``tuning.cull_distance = 0``, a way-point mission, or
+    every obstacle is near).  An obstacle is kept when a vehicle's guess path ``paths = (t,
+    positions (K, V, 2))`` (:func:`guess_paths`) or straight route comes within ``cull_distance ·
+    D_obs`` of its centre at the same times, or when it is in ``decided`` (the multi-start's
+    obstacle decisions)."""
+    k = float(getattr(mission.tuning, "cull_distance", 0.0))
+    if not mission.obstacles or k <= 0 or mission.waypoints:
+        return None
+    t, pos = paths
+    starts = np.array([v.start for v in mission.vehicles], dtype=float)[:, :2]
+    goals = np.array([v.goal for v in mission.vehicles], dtype=float)[:, :2]
+    s = (np.asarray(t) / reference_T(mission))[:, None, None]
+    straight = starts[None] + s * (goals - starts)[None]
+    kept = []
+    for j, ob in enumerate(mission.obstacles):
+        c = ob.position(np.asarray(t))[:, None, :]  # (K, 1, 2)
+        near = min(np.min(np.linalg.norm(pos - c, axis=-1)), np.min(np.linalg.norm(straight - c, axis=-1)))
+        if j in decided or near < k * ob.clearance_radius:
+            kept.append(j)
+    return None if len(kept) == len(mission.obstacles) else tuple(kept)
+
+
+def obstacle_gaps(mission, result, which) -> np.ndarray:
+    """Per obstacle in ``which``: the plan's smallest distance from its centre (where it is at the
+    time) over the vehicles, the grid and the re-simulation, in units of its ``D_obs``."""
+    out = []
+    for j in which:
+        ob = mission.obstacles[j]
+        d = min(np.min(np.linalg.norm(np.asarray(x)[:, :, :2] - ob.position(np.asarray(tt))[None], axis=-1))
+                for x, tt in ((result.x, result.t), (result.resim_x, result.resim_t)))
+        out.append(d / ob.clearance_radius)
+    return np.asarray(out, dtype=float)
 
 
 #: Kept pair counts are padded up to the first of these (then to multiples of the last): fleets

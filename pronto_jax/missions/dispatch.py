@@ -36,6 +36,10 @@ def solve_mission(mission: Mission, *, strategy: str = "free", batch: int = plan
         from pronto_jax.missions import robust
         return robust.solve_robust(mission, starts=starts)
     how = plan.search_strategy(strategy)
+    again = functools.partial(solve_mission, strategy=strategy, batch=batch, progress=progress, starts=starts)
+    culled = None if mission.waypoints else fleet.solve_culled(mission, again)  # far obstacles (fleet.py)
+    if culled is not None:
+        return culled
     several = not mission.waypoints and multistart.applies(mission, starts)
     at_once = batch if mission.objective == "time" and how == "batch" else 1
     if mission.waypoints and mission.waypoint_mode == "route":
@@ -54,5 +58,4 @@ def solve_mission(mission: Mission, *, strategy: str = "free", batch: int = plan
     else:
         res = plan.solve_energy(mission)
     # a fleet's culled pairs checked on the plan, a connected fleet's tree chosen again (fleet.py)
-    again = functools.partial(solve_mission, strategy=strategy, batch=batch, progress=progress, starts=starts)
     return fleet.after_solve(mission, res, again)
