@@ -239,22 +239,25 @@ def test_summary_and_map_keep_the_roadmap_classes(four_small_plan, tmp_path):
     res = four_small_plan
     assert res.valid, res.message
     cands = res.summary()["candidates"]
-    assert [c["rank"] for c in cands] == list(range(1, 9)) and {c["kind"] for c in cands} == {"roadmap"}
+    # the eight cheapest classes, then spare ones in the ranking's order (issue 33: the iterations the
+    # pruning freed), at most as many again
+    assert 8 <= len(cands) <= 16
+    assert [c["rank"] for c in cands] == list(range(1, len(cands) + 1)) and {c["kind"] for c in cands} == {"roadmap"}
     decs = ms.decisions(four_small())
-    road = roadmap.classes(four_small(), decs, k=8)
+    road = roadmap.classes(four_small(), decs, k=len(cands))
     assert [c["start"] for c in cands] == [ms.class_words(four_small(), decs, r.sides) for r in road]
     fig = plot.mission_map(res)
     ax = fig.axes[0]
     lines = [ln for ln in ax.lines if ln.get_gid() == "roadmap"]
     plan_z = min(ln.get_zorder() for ln in ax.lines if ln.get_gid() == "trajectory")
-    assert len(lines) == 8 and all(ln.get_alpha() <= 0.3 and ln.get_zorder() < plan_z for ln in lines)
+    assert len(lines) == len(cands) and all(ln.get_alpha() <= 0.3 and ln.get_zorder() < plan_z for ln in lines)
     assert not [ln for ln in plot.mission_map(res, candidates=False).axes[0].lines if ln.get_gid() == "roadmap"]
     # the CLI's summary.json, from a mission file
     path = tmp_path / "four.toml"
     path.write_text(mission_to_toml(four_small()))
     assert cli.main(["solve", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 0
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
-    assert [c["rank"] for c in s["candidates"]] == list(range(1, 9))
+    assert [c["rank"] for c in s["candidates"]] == list(range(1, len(cands) + 1))
     assert [c["route"] for c in s["candidates"]] == [c["route"] for c in cands]
 
 

@@ -273,17 +273,19 @@ def start_guess(mission: Mission, T, start: Optional[Start], *, x0=None, goals=N
     return build.guess(mission, T, x0=x0, goals=goals, bumps=None if start is None else start.bumps)
 
 
-def starts_of(mission: Mission, starts: int, *, x0=None, goals=None, objective=None, T=None):
+def starts_of(mission: Mission, starts: int, *, x0=None, goals=None, objective=None, T=None, spare: int = 0):
     """``(decisions, [Start] * starts)``: the default guess, the other classes by the
     number of decisions they flip (fewest first), the wider swings, then padding.  Where the
     decisions make more classes than ``starts`` (:func:`.roadmap.wanted`), the ``starts``
     cheapest classes of the roadmap instead, in its order (:func:`.roadmap.classes`, its quick
     cost for ``objective`` at ``T``, default the mission's; no padding: fewer where it finds
-    fewer), the rest ranked out before any solve."""
+    fewer), the rest ranked out before any solve; with ``spare``, up to that many more of the
+    roadmap's classes after them (the sweep solves them with the iterations its pruning freed,
+    :meth:`_Sweep.sweep`)."""
     decs = decisions(mission, x0=x0, goals=goals)
     if starts > 1 and (2 ** len(decs) > starts or {d.kind for d in decs} == {"obstacle", "pair"}):  # only where wanted
         from pronto_jax.missions import roadmap
-        road = roadmap.classes(mission, decs, x0=x0, goals=goals, objective=objective, T=T, k=starts) \
+        road = roadmap.classes(mission, decs, x0=x0, goals=goals, objective=objective, T=T, k=starts + spare) \
             if roadmap.wanted(mission, decs, starts) else []
         if road:
             return decs, [Start(c.sides, None, "roadmap", rank=c.rank, road=c) for c in road]
@@ -488,6 +490,26 @@ PRUNE_NEAR = 0.25
 PRUNING = True
 
 
+#: Spare classes of the roadmap a sweep may solve, per start (:func:`starts_of`'s ``spare``): with
+#: the iterations that its starts pruned for their cost did not take (a whole solve's, the first
+#: converged start's, less theirs).  Starts pruned as duplicates of a solved one free none: the
+#: classes of such a mission fall together, and the time is the user's.
+SPARE = 1
+
+
+def _cost_pruned(sol, pruning) -> bool:
+    """Whether a pruned solve stopped for its cost (above its stage's ceiling), not as a duplicate
+    (its iterate within reach of a reference's at the stage it stopped in)."""
+    sc = np.asarray(sol.history.stage_cost)
+    stage = int(np.flatnonzero(np.isfinite(sc))[-1]) + len(pruning.ceiling) - len(sc)
+    ref = np.asarray(pruning.x)[:, stage]
+    there = np.all(np.isfinite(ref), axis=(1, 2))
+    if not there.any():
+        return True
+    dist = np.max(np.abs(np.asarray(pruning.scale) * (np.asarray(sol.x)[None] - ref[there])), axis=(1, 2))
+    return not bool(np.any(dist < 1.0))
+
+
 def prune_margins(options) -> np.ndarray:
     """The relative margins of :data:`PRUNE_MARGIN` at each barrier stage of ``options``."""
     eps, _ = options.schedules(True)
@@ -512,8 +534,10 @@ class _Sweep:
 
     def __init__(self, mission, starts, x0, goals, objective, T=None, T_bounds=None, coarse=None, T0=None):
         self.mission, self.x0, self.goals, self.objective = mission, x0, goals, objective
-        self.decs, all_starts = starts_of(mission, starts, x0=x0, goals=goals, objective=objective, T=T)
+        self.decs, all_starts = starts_of(mission, starts, x0=x0, goals=goals, objective=objective, T=T,
+                                          spare=SPARE * starts if PRUNING else 0)
         self.starts = [s for s in all_starts if s.kind != "padding"]  # repeats of the default: not solved again
+        self.n_main = min(len(self.starts), starts)  # the rest: spare roadmap classes (sweep)
         self.structure = st = build.structure_of(mission)
         if objective == "time":
             bounds = mission.T_bounds if T_bounds is None else tuple(float(b) for b in T_bounds)
@@ -524,7 +548,8 @@ class _Sweep:
             self.problem = build.build_problem(mission, T, x0=x0, objective=objective, goals=goals)
             self.options = build.options(mission)
             T_guess = T_step = float(T)
-        self.guesses = [start_guess(mission, T_guess, s, x0=x0, goals=goals) for s in self.starts]
+        self.T_guess = T_guess
+        self.guesses = [start_guess(mission, T_guess, s, x0=x0, goals=goals) for s in self.starts[:self.n_main]]
         self.c = build.coarse_factor(mission, T=T_step, x0=x0, goals=goals)
         V, O = mission.n_vehicles, st.n_obstacles
         mask = np.zeros(n_bits(st), bool)
@@ -584,17 +609,30 @@ class _Sweep:
         pc = self.coarse_problem
         reached, done, sols, bits = set(), [], [], []
         refs = []  # (raw cost, class bits, stage iterates, stage costs) of the converged starts
-        for k, (st, g) in enumerate(zip(self.starts, self.guesses)):
+        freed, full = 0, None  # iterations freed by starts pruned for their cost; a whole solve's
+        for k, st in enumerate(self.starts):
+            if k >= self.n_main:  # a spare class of the roadmap: while freed iterations remain
+                if freed <= 0:
+                    break
+                self.guesses.append(start_guess(self.mission, self.T_guess, st, x0=self.x0, goals=self.goals))
             if st.kind == "wider" and (self.start_bits(st) & self.aimed).tobytes() in reached:
                 continue
+            g = self.guesses[k]
             guess = solver.coarsen_guess(*g, self.c) if self.c > 1 else g
-            sol = self._run(self.pending[0], pc, guess, self.pruning(refs))
+            pruning = self.pruning(refs)
+            sol = self._run(self.pending[0], pc, guess, pruning)
             b = _class_bits(self.structure, pc, np.asarray(sol.x), self.stbd, xp=np, land=self.land) & self.mask
+            it = int(sol.iterations)
             if bool(sol.converged) or int(sol.status) == Status.PRUNED:
                 reached.add((b & self.aimed).tobytes())
             if bool(sol.converged) and np.isfinite(float(sol.raw_cost)):
                 h = sol.history
                 refs.append((float(sol.raw_cost), b.tobytes(), np.asarray(h.stage_x), np.asarray(h.stage_cost)))
+                full = it if full is None else full
+            if k >= self.n_main:
+                freed -= it
+            elif int(sol.status) == Status.PRUNED and full is not None and _cost_pruned(sol, pruning):
+                freed += full - it
             done.append(k), sols.append(sol), bits.append(b)
         self.calls += 1
         h = [float(np.asarray(s.t)[1] - np.asarray(s.t)[0]) for s in sols]
@@ -707,7 +745,7 @@ def _sweep_plan(mission: Mission, starts: int, *, x0=None, goals=None, objective
             break  # clearly costlier than a class already polished to a valid plan
         got, tries = None, []
         for k in ks[:POLISH_TRIES]:
-            out = sw.polish(sols[k], sw.guesses[k])
+            out = sw.polish(sols[k], sw.guesses[solved[k]])
             polished[k] = out
             tries.append(f"start {solved[k] + 1}: {_why(mission, out)}")
             if _valid(out):
@@ -715,7 +753,7 @@ def _sweep_plan(mission: Mission, starts: int, *, x0=None, goals=None, objective
                 break
         if got is None and sw.c > 1:  # the barrier restarted, from the cheapest start's coarse plan
             k = ks[0]
-            out = sw.polish(sols[k], sw.guesses[k], restart=True)
+            out = sw.polish(sols[k], sw.guesses[solved[k]], restart=True)
             if _valid(out) or k not in polished:
                 polished[k] = out
             if _valid(out):
