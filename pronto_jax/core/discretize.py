@@ -635,12 +635,17 @@ def stable_step(eigenvalues, integrator="rk4") -> float:
     lam = lam[(lam.real < 0) & np.isfinite(lam)]
     if lam.size == 0:
         return float("inf")
-    # Modes along a path repeat to many digits: one ray per distinct mode (to 1e-9 relative).
-    scale = float(np.max(np.abs(lam)))
-    lam = np.unique(np.round(lam / scale, 9)) * scale
-    lam = lam[lam.real < 0]
-    if lam.size == 0:
-        return float("inf")
+    # A polynomial with real coefficients: λ and its conjugate leave at the same step.  Along a
+    # ray only the fastest mode matters, and modes along a path (a current that varies) fill
+    # many directions: one ray per direction to 1e-4 rad, the fastest mode in it (its own
+    # direction; a lone mode's step is exact).
+    lam = np.where(lam.imag < 0, lam.conj(), lam)
+    r_all = np.abs(lam)
+    keys = np.round(np.angle(lam), 4)
+    order = np.lexsort((-r_all, keys))  # by direction, the fastest first within one
+    first_of = np.ones(order.size, bool)
+    first_of[1:] = keys[order][1:] != keys[order][:-1]
+    lam = lam[order][first_of]
     coef = stability_polynomial(tableau(integrator))[::-1]
     r = np.abs(lam)
     d = lam / r
