@@ -441,6 +441,33 @@ def test_problem_functions_are_jitted_once_each():
     assert problem_mod.traced_once(None) is None
 
 
+def test_problem_shapes_are_checked_once_per_functions_and_shapes():
+    """Problem.check_shapes traces the same functions on the same shapes once (a mission's
+    problem is built, replaced and solved); new shapes are checked again, and their errors raised."""
+    traces = []
+
+    def f(x, u, t, p):
+        traces.append(x.shape)
+        return jnp.stack([x[1], jnp.sum(p["a"]) * u[0] - x[0]])
+
+    def ell(x, u, t, p):
+        return u @ u
+
+    def m(x, p):
+        return x @ x
+
+    pj.Problem(f, ell, m, [0.0, 0.0], 1.0, 10, {"a": 1.0}, n_inputs=1)
+    once = len(traces)
+    assert once >= 1
+    prob = pj.Problem(f, ell, m, [1.0, 0.0], 2.0, 20, {"a": 3.0}, n_inputs=1)  # other values, same shapes
+    prob.replace(T=4.0)
+    assert len(traces) == once
+    pj.Problem(f, ell, m, [0.0, 0.0], 1.0, 10, {"a": jnp.ones(2)}, n_inputs=1)  # another parameter shape
+    assert len(traces) > once
+    with pytest.raises(ValueError, match="dynamics"):  # x0 of 3: the dynamics return 2, found again
+        pj.Problem(f, ell, m, [0.0, 0.0, 0.0], 1.0, 10, {"a": 1.0}, n_inputs=1)
+
+
 @pytest.mark.parametrize("start,end,stages", [(1.0, 1e-3, 4), (0.5, 1e-2, 4), (2.0, 1e-6, 7), (1.0, 1e-3, 2)])
 def test_barrier_schedule_is_optax_exponential_decay(start, end, stages):
     """The continuation values are optax's exponential decay (an independent implementation)

@@ -128,6 +128,12 @@ def traced_once(fn):
         return fn
 
 
+#: Functions and shapes :meth:`Problem.check_shapes` has checked, with their number of
+#: constraints (the oldest dropped past :data:`_SHAPES_MAX`).
+_SHAPES_CHECKED: dict = {}
+_SHAPES_MAX = 64
+
+
 @jax.tree_util.register_pytree_node_class
 class Problem:
     """A discrete-time optimal control problem for :func:`pronto_jax.solve`.
@@ -268,8 +274,32 @@ class Problem:
     def check_shapes(self, n_inputs: int) -> int:
         """Evaluate every function abstractly and check its output shape.
 
-        Returns the number of constraints ``k`` (0 without constraints).
+        Returns the number of constraints ``k`` (0 without constraints).  The same functions
+        (the same objects) on the same shapes of ``x``, ``u`` and the parameters are checked
+        once (:data:`_SHAPES_CHECKED`): a mission's problem is built, replaced and solved with
+        the same functions, and tracing a large mission's functions takes a tenth of a second.
         """
+        leaves, tree = jax.tree.flatten(self.params)
+        key = (self.dynamics, self.running_cost, self.terminal_cost, self.terminal_constraints, self.constraints,
+               self.n_states, int(n_inputs), tree,
+               tuple((tuple(np.shape(a)), str(getattr(a, "dtype", type(a).__name__))) for a in leaves))
+        try:
+            k = _SHAPES_CHECKED.get(key)
+        except TypeError:  # an unhashable function or parameter tree: checked every time
+            key, k = None, None
+        if k is None:
+            k = self._check_shapes(n_inputs)
+            if key is not None:
+                if len(_SHAPES_CHECKED) >= _SHAPES_MAX:
+                    _SHAPES_CHECKED.pop(next(iter(_SHAPES_CHECKED)))
+                _SHAPES_CHECKED[key] = k
+        if not isinstance(self.hockey_stick, bool) and len(self.hockey_stick) != k:
+            raise ValueError(
+                f"hockey_stick: expected one bool per constraint ({k}), got {len(self.hockey_stick)}"
+            )
+        return k
+
+    def _check_shapes(self, n_inputs: int) -> int:
         n = self.n_states
         x = jax.ShapeDtypeStruct((n,), jnp.float64)
         u = jax.ShapeDtypeStruct((n_inputs,), jnp.float64)
@@ -306,12 +336,7 @@ class Problem:
         cshape = shape_of("constraints", self.constraints, x, u, t, self.params)
         if len(cshape) != 1:
             raise ValueError(f"constraints: expected a 1-D array (k,), got shape {cshape}")
-        k = cshape[0]
-        if not isinstance(self.hockey_stick, bool) and len(self.hockey_stick) != k:
-            raise ValueError(
-                f"hockey_stick: expected one bool per constraint ({k}), got {len(self.hockey_stick)}"
-            )
-        return k
+        return cshape[0]
 
     def check_memory(self, n_inputs: Optional[int] = None, *, integrator="rk4", batch: int = 1) -> int:
         """Raise ``ValueError`` naming ``N`` if ``batch`` solves of this problem cannot fit in the

@@ -83,6 +83,7 @@ from pronto_jax.core import free
 from pronto_jax.core.solver import solve
 from pronto_jax.core.solution import Status
 from pronto_jax.core.verify import resimulate
+from pronto_jax.ocean.values import current_at
 from pronto_jax.vehicles import medusa
 from pronto_jax.missions import build, plan, programs, result, search
 from pronto_jax.missions.spec import Mission, check_number, formation_places
@@ -574,7 +575,6 @@ def guess(mission: Mission, T: float):
             if i != lead:
                 gap = np.asarray(v.start[:2]) - places[0, i]
                 pos[i] = places[:, i] + (1.0 - blend)[:, None] * gap[None, :]
-    cur_fn, cur_p = mission.current.fn, mission.current.params
     xs, us = [], []
     for i, v in enumerate(mission.vehicles):
         vel = np.gradient(pos[i], t, axis=0)
@@ -586,8 +586,7 @@ def guess(mission: Mission, T: float):
             raw = np.where(speed > 1e-6, raw, lpsi)
             psi = np.unwrap(raw)
             psi = psi + 2 * math.pi * round((v.start[2] - psi[0]) / (2 * math.pi))
-        vc = np.asarray(jax.vmap(lambda a, b, tt: jnp.stack(cur_fn(a, b, tt, cur_p)))(
-            jnp.asarray(pos[i, :, 0]), jnp.asarray(pos[i, :, 1]), jnp.asarray(t)))
+        vc = current_at(mission.current, pos[i, :, 0], pos[i, :, 1], t)  # on the host where it can be
         u_r = np.maximum(speed - np.sum(vc * np.stack([np.cos(psi), np.sin(psi)], axis=1), axis=1), 0.05)
         xi = np.zeros((N + 1, NX))
         xi[:, medusa.IX], xi[:, medusa.IY], xi[:, medusa.IPSI] = pos[i, :, 0], pos[i, :, 1], psi
@@ -595,7 +594,7 @@ def guess(mission: Mission, T: float):
         xi[0, :3] = v.start
         xi[0, 3:] = 0.0
         xs.append(xi)
-        n = np.asarray(build.steady_propeller_speed(jnp.asarray(u_r[:-1]), v.params))
+        n = build.steady_propeller_speed(u_r[:-1], jax.tree.map(np.asarray, v.params), xp=np)
         us.append(np.repeat(n[:, None], 2, axis=1))
     x = np.stack(xs, axis=1).reshape(N + 1, V * NX)
     u = np.stack(us, axis=1).reshape(N, V * NU)
