@@ -151,6 +151,18 @@ DIRECTION_NAMES = ("newton", "regularized_newton", "gauss_newton", "first_order"
 #: Levenberg-Marquardt shifts tried per iteration: mu, 10 mu, 100 mu, 1000 mu.
 SHIFT_TRIES = 4
 SHIFT_MIN, SHIFT_MAX = 1e-6, 1e6
+#: Problems of at least this many states (fleets of four Medusas or more) skip plain Newton at an
+#: iteration whose shift ``mu`` is above :data:`SKIP_NEWTON_ABOVE` (the last one needed a shift
+#: above ten times that: the solver starts the next at a tenth of the shift that worked) and try
+#: the shifts half a decade up (``√10 mu`` first).  There the LQ sweep (n³) is a large part of an
+#: iteration, and plain Newton after a large shift seldom survives: ten vehicles crossing on a
+#: circle (n = 60, N = 250) tried it and failed in 100 of 114 iterations, 2.85 sweeps an
+#: iteration; with this 1.63 (110 iterations, the same optimum to 3e-7; the coarse solve 21.5 ->
+#: 15.0 s of CPU, BENCHMARKS.md).  A single vehicle (n = 6) keeps Newton first: Example 1's and 2's plain
+#: Newton succeeds after shifts of 1 often enough that skipping it costs iterations (26 -> 30
+#: and 30 -> 36 iterations measured), and its sweep is cheap.
+SKIP_NEWTON_STATES = 24
+SKIP_NEWTON_ABOVE = 1e-2
 
 
 def descent_direction(A, B, W, WN, hlx, hlu, mx, hQr, hRr, Pr1, Wl=None, mu=1e-2):
@@ -166,22 +178,29 @@ def descent_direction(A, B, W, WN, hlx, hlu, mx, hQr, hRr, Pr1, Wl=None, mu=1e-2
        barrier curvature kept) plus the regulator weights.
     4. First order: ``diag(h Q_r, h R_r)``, ``P_r1``; always a descent direction.
 
+    A problem of at least :data:`SKIP_NEWTON_STATES` states whose last iteration needed a shift
+    above ``10 SKIP_NEWTON_ABOVE`` (``mu > SKIP_NEWTON_ABOVE``) skips tier 1 and tries the shifts
+    half a decade up, ``√10 mu, 10√10 mu, …`` (:func:`tier`'s ``offset``): see
+    :data:`SKIP_NEWTON_STATES`.
+
     Returns ``(Direction, kind, mu_used)``, ``kind`` a :class:`DirectionKind`.
     """
     n = A.shape[-1]
     Wl = jnp.zeros_like(W) if Wl is None else Wl
     first = jnp.zeros_like(W).at[:, :n, :n].set(hQr).at[:, n:, n:].set(hRr)
     mu = jnp.clip(jnp.asarray(mu, W.dtype), SHIFT_MIN, SHIFT_MAX)
+    skip = (mu > SKIP_NEWTON_ABOVE) if n >= SKIP_NEWTON_STATES else None  # n is static
+    offset = 0.0 if skip is None else jnp.where(skip, 0.5, 0.0)
 
     def solve_lq(attempt):
         # one LQ solver in the compiled program, its weights picked by the attempt
-        Wt, WNt = tier_weights(*tier(attempt, mu), W, WN, Wl, first, Pr1)
+        Wt, WNt = tier_weights(*tier(attempt, mu, offset), W, WN, Wl, first, Pr1)
         return lq_direction(A, B, Wt[:, :n, :n], Wt[:, :n, n:], Wt[:, n:, n:], hlx, hlu, mx, WNt)
 
     N, m = A.shape[0], B.shape[-1]
     none = Direction(jnp.zeros((N + 1, n), W.dtype), jnp.zeros((N, m), W.dtype), jnp.zeros((), W.dtype),
                      jnp.array(False))
-    return first_usable(solve_lq, mu, none)
+    return first_usable(solve_lq, mu, none, skip=skip, offset=offset)
 
 
 def tier_weights(kind, shift, W, WN, Wl, first, Pr1):
@@ -197,23 +216,24 @@ def tier_weights(kind, shift, W, WN, Wl, first, Pr1):
     return Wt, WNt
 
 
-def tier(attempt, mu):
+def tier(attempt, mu, offset=0.0):
     """``(kind, shift)`` of attempt 0 … ``SHIFT_TRIES + 2`` of the descent tiers: Newton, then
-    Newton shifted by ``mu, 10 mu, …``, then Gauss-Newton, then first order."""
+    Newton shifted by ``mu, 10 mu, …`` (times ``10**offset``), then Gauss-Newton, then first order."""
     kind = jnp.where(attempt == 0, DirectionKind.NEWTON,
                      jnp.where(attempt <= SHIFT_TRIES, DirectionKind.REGULARIZED,
                                jnp.where(attempt == SHIFT_TRIES + 1, DirectionKind.GAUSS_NEWTON,
                                          DirectionKind.FIRST_ORDER)))
-    shift = mu * 10.0 ** jnp.clip(attempt - 1, 0, SHIFT_TRIES - 1)
+    shift = mu * 10.0 ** (jnp.clip(attempt - 1, 0, SHIFT_TRIES - 1) + offset)
     return kind, shift
 
 
-def first_usable(solve_lq, mu, none=None):
+def first_usable(solve_lq, mu, none=None, *, skip=None, offset=0.0):
     """The first tier whose direction ``solve_lq(attempt)`` is a descent direction (every
     ``Quu`` positive definite, a finite negative slope); ``(direction, kind, shift)``.
     ``none``: a direction of ``solve_lq``'s shapes to start the loop with (its values are never
     used); by default zeros of the shapes ``jax.eval_shape`` finds, which traces the LQ solve
-    once more."""
+    once more.  ``skip`` (a traced bool, or None): start at attempt 1 (plain Newton not tried);
+    ``offset``: :func:`tier`'s, for the shift reported."""
 
     def usable(d):
         return d.ok & (d.slope < 0) & jnp.isfinite(d.slope)
@@ -232,6 +252,7 @@ def first_usable(solve_lq, mu, none=None):
     if none is None:
         shapes = jax.eval_shape(solve_lq, jnp.array(0))
         none = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
-    attempt, direction = jax.lax.while_loop(cond, body, (jnp.array(-1), none))
-    kind, shift = tier(attempt, mu)
+    start = jnp.array(-1) if skip is None else jnp.where(skip, 0, -1)  # attempt 0 holds none: not usable
+    attempt, direction = jax.lax.while_loop(cond, body, (start, none))
+    kind, shift = tier(attempt, mu, offset)
     return direction, kind, shift
