@@ -291,9 +291,9 @@ def _solve(mission, args, say):
         say(f"compiling and solving the whole route ({legs})"
             + (", searching the final time (one solve per T) ..." if mission.objective == "time" else " ..."))
     elif multistart.applies(mission):
-        say(f"compiling and solving {mission.tuning.starts} starts (the ways around the obstacles and of giving "
-            f"way) in one batch" + (", at every final time of a bisection" if mission.objective == "time" else "")
-            + " ...")
+        say(f"compiling and solving up to {mission.tuning.starts} starts (the ways around the obstacles and the land "
+            f"and of giving way) through one program" + (", each with its final time free" if mission.objective == "time"
+                                                         else "") + ", the clearly costlier ones stopped early ...")
     elif mission.objective == "time":
         how = plan.search_strategy(args.search)
         if how == "free":
@@ -857,7 +857,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "CPU) or auto (a search picked by the JAX backend)")
     p.add_argument("--starts", type=_integer, metavar="K",
                    help="initial guesses of the multi-start: the ways around the obstacles near the route and "
-                        "of giving way, solved in one batch, the best valid plan kept (default: the mission's "
+                        "of giving way, solved through one program, the best valid plan kept (default: the mission's "
                         "tuning.starts, 8; 1: the default guess alone)")
     p.add_argument("--robust", choices=("mean", "worst"),
                    help="plan one reference that holds in every member of the mission's forecast ensemble "

@@ -345,8 +345,8 @@ class Tuning:
     batched minimum-time search (a T too short never converges; under ``vmap``
     the batch runs as long as its slowest member).  starts: how many initial guesses
     the multi-start tries (:mod:`pronto_jax.missions.multistart`: one per way around the
-    obstacles near the route and per way of giving way, solved in one batch, the best
-    valid plan kept); 1 solves from the one default guess.  time_yaw_rate_weight and
+    obstacles near the route and per way of giving way, solved through one program, the
+    best valid plan kept); 1 solves from the one default guess.  time_yaw_rate_weight and
     time_alignment_weight: a way-point *route*'s minimum-time plan
     (:mod:`pronto_jax.missions.route`) is re-solved at the T found with ``w_r Σ_i r_i²``
     (yaw rates in rad/s) and, in formation, ``w_a Σ_{i≠leader} 2(1 − cos(ψ_i − ψ_leader))``
