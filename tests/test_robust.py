@@ -383,3 +383,118 @@ def test_the_mean_field_plan_fails_in_a_member_and_the_robust_plan_holds_in_all(
     assert s["mean_energy_wh"] == pytest.approx(np.mean([o["energy_wh"] for o in s["members"]]))
     for name in ("fan.png", "members.png", "members.csv", "map.png", "trajectory.csv"):
         assert (out / name).exists()
+
+
+# -- the augmented problem's structure: members as blocks, the reference and the inputs their border ---
+# an arrow: border states (2, 6) and input 1; blocks own (0, 4, 7) + input 0, (3, 5), (8, 1) + input 2
+ARROW = (((0, 4, 7), (0,)), ((3, 5), ()), ((8, 1), (2,)))
+ARROW_BORDER = ((2, 6), (1,))
+
+
+def _arrow_f():
+    rng = np.random.default_rng(0)
+    bx, bu = np.array(ARROW_BORDER[0]), np.array(ARROW_BORDER[1])
+    ws = [rng.normal(size=(len(xs), len(xs) + len(bx) + len(us) + len(bu))) for xs, us in ARROW]
+    wb = rng.normal(size=(len(bx), len(bx) + len(bu)))
+
+    def f(x, u, t, p):
+        zb = jnp.concatenate([x[bx], u[bu]])
+        out = jnp.zeros(9).at[bx].set(jnp.sin(wb @ zb + p * t) * (zb @ zb) + jnp.tanh(zb[0] * zb[-1]))
+        for (xs, us), w in zip(ARROW, ws):
+            z = jnp.concatenate([x[np.array(xs)], x[bx], u[np.array(us, dtype=int)], u[bu]])
+            wz = w @ z
+            out = out.at[np.array(xs)].set(jnp.sin(wz + p * t) * (0.3 * (z @ z)) + jnp.tanh(z[0] * z[-1] * wz)
+                                           + jnp.exp(0.1 * wz))
+        return out
+
+    def scalar(z):  # a sum of terms, each in one block's and the border's variables
+        x, u = z[:9], z[9:]
+        val = jnp.sum(jnp.cos(x[bx] * u[bu][0])) + u[bu][0] ** 4
+        for xs, us in ARROW:
+            loc = jnp.concatenate([x[np.array(xs)], x[bx], u[np.array(us, dtype=int)], u[bu]])
+            val = val + jnp.exp(0.2 * jnp.sum(loc)) * jnp.sin(loc @ loc)
+        return val
+
+    return f, scalar
+
+
+def test_derivatives_with_a_border_equal_the_dense_ones():
+    """core.discretize's border layout (coloured JVPs and HVPs, the chain rule and the costate-weighted
+    Hessian block by block, the border's part summed): the same A, B, ∇²(qᵀF) and the Hessian of a
+    block-and-border sum as the dense derivatives, for RK4 and Heun."""
+    from pronto_jax.core import discretize as dz
+
+    f, scalar = _arrow_f()
+    border = dz.Border(ARROW, *ARROW_BORDER)
+    rng = np.random.default_rng(3)
+    x, u, q = (jnp.asarray(rng.normal(size=k)) for k in (9, 3, 9))
+
+    @jax.jit
+    def both(x, u, q):
+        out = {}
+        for name in ("rk4", "heun"):
+            tab = dz.tableau(name)
+            for key, blk in (("dense", None), ("border", border)):
+                A, B, st = dz.rk_linearize(f, x, u, 0.3, 0.1, 0.7, tab, blk)
+                out[name, key] = (A, B, dz.rk_weighted_hessian(f, st, u, 0.3, 0.1, 0.7, tab, q, blk))
+        z = jnp.concatenate([x, u])
+        return out, jax.hessian(scalar)(z), dz.border_hessian(scalar, z, border, 9)
+
+    out, H, Hb = both(x, u, q)
+    for name in ("rk4", "heun"):
+        assert np.abs(out[name, "dense"][2]).max() > 1e-2  # a non-trivial test
+        for a, b in zip(out[name, "dense"], out[name, "border"]):
+            np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(Hb, H, rtol=1e-12, atol=1e-13)
+
+
+@pytest.mark.parametrize("mode", ["mean", "worst"])
+def test_the_robust_problem_s_structure_gives_its_dense_derivatives(small_robust, mode):
+    """The members are blocks and the reference and inputs their border (robust.member_structure): the
+    declaration holds (check_separable) and the solver's derivatives with it (the step's Jacobians,
+    its costate-weighted Hessian, the running cost's Hessian with its barriers) equal the dense ones."""
+    from pronto_jax.core import derivatives
+    from pronto_jax.core.problem import check_separable
+
+    mission, members, gx, gu, K, rng = small_robust
+    prob, (x, u) = robust.robust_problem(mission, members, gx, gu, K, mode=mode, temperature=0.3)
+    x = x + 0.05 * rng.normal(size=x.shape)
+    assert prob.border is not None and len(prob.separable) == len(members)
+    assert check_separable(prob, x[:-1:10], u[::10]) == 0.0
+    k = int(jax.eval_shape(lambda: prob.constraints(x[0], u[0], 0.0, prob.params)).shape[0])
+    mask = tuple(bool(b) for b in prob.hockey_mask(k))
+    q = jnp.asarray(rng.normal(size=(u.shape[0], x.shape[1])))
+
+    @jax.jit
+    def terms(x, u, q):
+        out = []
+        for pr in (prob.replace(separable=None, border=None), prob):
+            d = derivatives.discretization(pr, "rk4", mask)
+            A, B, st = derivatives.linearize(d, x, u)
+            out.append((A, B, derivatives.weighted_hessian(d, st, u, q), derivatives.running_hessian(d, x, u, 0.1, 0.05)))
+        return out
+
+    dense, blocks = terms(x, u, q)
+    for a, b in zip(dense, blocks):
+        assert np.abs(a).max() > 1e-3
+        np.testing.assert_allclose(b, a, rtol=1e-11, atol=1e-11 * float(np.abs(a).max()))
+    # the reference as one more block without a border is a wrong declaration: the members read it
+    n = 6
+    wrong = prob.replace(separable=((tuple(range(n)), (0, 1)),) + prob.separable, border=None)
+    with pytest.raises(ValueError, match="separable"):
+        check_separable(wrong, x[:-1:10], u[::10])
+
+
+@pytest.mark.parametrize("border, message", [
+    (((0, 1), (5,)), "partition"),  # an input out of range
+    ("ab", "border"), (((0, 1),), "border"),
+])
+def test_a_bad_border_raises_value_error_naming_it(border, message):
+    import pronto_jax as pj
+
+    f = lambda x, u, t, p: -x  # noqa: E731
+    with pytest.raises(ValueError, match=message):
+        pj.Problem(f, lambda x, u, t, p: u @ u, lambda x, p: x @ x, np.zeros(4), 1.0, 5, n_inputs=2,
+                   separable=(((2, 3), (1,)),), border=border)
+    with pytest.raises(ValueError, match="border"):
+        pj.Problem(f, lambda x, u, t, p: u @ u, lambda x, p: x @ x, np.zeros(4), 1.0, 5, n_inputs=2, border=((0,), ()))

@@ -15,7 +15,11 @@ that share the plan's inputs and gains, an augmented state (DESIGN.md, "Uncertai
 
 one :class:`~pronto_jax.core.problem.Problem` of ``n (M + 1)`` states and the plan's ``m``
 inputs, solved by the same PRONTO loop (one compiled program; the members' currents are one
-stacked pytree evaluated with one ``vmap``).  Within a Runge-Kutta step the members feel the
+stacked pytree evaluated with one ``vmap``).  Its structure is declared (:func:`member_structure`):
+member i's rows depend on its own states, the reference's and the inputs, the reference's on its own
+and the inputs, and so do the running cost's and the constraints' terms: the members are separable
+blocks with the reference and the inputs as their border (``Problem.border``), so the derivatives
+take ``2n + m`` coloured directions, block by block, instead of ``n (M + 1) + m`` dense ones.  Within a Runge-Kutta step the members feel the
 feedback on the stage values of α and x_i, i.e. continuous feedback on the reference's own
 zero-order-hold motion, which is what :func:`fly` integrates (α the cubic Hermite curve of the
 grid states, as :func:`pronto_jax.core.verify.resimulate` does with ``reference="hermite"``).
@@ -85,6 +89,13 @@ RPS_MARGIN = 2.0
 #: without reaching the missions' 1e-9.  The flights in the members, not the decrement, decide
 #: whether the plan is valid.
 TOL = 1e-4
+#: The robust solve's tolerance on the decrement at the barrier stages before the last (relative,
+#: ``Options.stage_tol``; the missions' 1e-4).  An intermediate stage only has to bring the plan near
+#: its barrier's optimum: on missions/gyre_ensemble.toml (22:44-22:54, load 5-8) the ε = 0.1 stage took
+#: 41-53 regularised Newton steps to 1e-4 and the robust plan then cost the members 17.61-17.98 Wh in
+#: 72-87 iterations; with 1e-2 it takes 7-20 and the plan costs 17.32-17.33 Wh in 72-76 iterations
+#: (8 / 8 members hold in all).
+STAGE_TOL = 1e-2
 #: The smooth worst's temperature τ, as a fraction of the members' mean cost on the mean-field plan.
 DEFAULT_TEMPERATURE = 0.02
 #: The robust solve's last barrier weight ε (the missions' default ends at 1e-3).  Below it the
@@ -185,6 +196,18 @@ def robust_functions(structure: build.Structure, M: int, mode: str):
     return F, L, Mterm, C, G, tuple(hockey) * (M + 1)
 
 
+def member_structure(n: int, M: int, mode: str, m: int) -> dict:
+    """``Problem``'s ``separable`` and ``border`` of the augmented state: member i's rows (its ``n``
+    states, and its cost state ``e_i`` in "worst") depend on its own states, the reference's and
+    the plan's inputs; the reference's rows on its own and the inputs (an arrow: the reference and
+    the inputs are the border).  Its derivatives then take ``2n + m (+1)`` coloured directions
+    instead of ``n (M + 1) + m``, and run block by block (``core.discretize.BorderLayout``)."""
+    worst = mode == "worst"
+    blocks = tuple((tuple(range(n * (i + 1), n * (i + 2))) + ((n * (M + 1) + i,) if worst else ()), ())
+                   for i in range(M))
+    return dict(separable=blocks, border=(tuple(range(n)), tuple(range(m))))
+
+
 def stack_members(currents):
     """The members' current params stacked along a leading axis (one pytree)."""
     return jax.tree.map(lambda *a: jnp.stack([jnp.asarray(v) for v in a]), *[c.params for c in currents])
@@ -217,7 +240,8 @@ def robust_problem(mission, members, ref_x, ref_u, gains, *, mode="mean", temper
     if mode == "worst":
         x0 = np.concatenate([x0, np.zeros(M)])
     prob = Problem(F, L, Mt, x0, base.T, base.N, p, constraints=C, n_inputs=base.n_inputs,
-                   hockey_stick=hockey, terminal_constraints=G)
+                   hockey_stick=hockey, terminal_constraints=G, **member_structure(NX * mission.n_vehicles, M, mode,
+                                                                                   base.n_inputs))
     gx = np.tile(np.asarray(ref_x), (1, M + 1))
     if mode == "worst":
         gx = np.concatenate([gx, np.zeros((gx.shape[0], M))], axis=1)
@@ -238,7 +262,7 @@ def robust_options(mission, M, mode, **kw):
     delta_end = tun.delta_start * (tun.delta_end / tun.delta_start) ** (min(stages - 1, S) / S)
     opts = dict(Q_r=q, R_r=tun.R_r, P_r1=q, eps_start=tun.eps_start, eps_end=eps_end, delta_start=tun.delta_start,
                 delta_end=delta_end, barrier_stages=stages, max_iter=tun.max_iter, tol=max(TOL, 1e-9),
-                first_stage=min(FIRST_STAGE, stages - 1))
+                stage_tol=STAGE_TOL, first_stage=min(FIRST_STAGE, stages - 1))
     opts.update(kw)
     return Options(**opts)
 
