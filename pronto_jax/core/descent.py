@@ -61,14 +61,25 @@ class LQBackward(NamedTuple):
     r: Optional[jax.Array]  # (N+1, n)
 
 
-def lq_backward(A, B, Q, S, R, gx, gu, gN, PN, c=None, *, costate: bool = False) -> LQBackward:
+def lq_backward(A, B, Q, S, R, gx, gu, gN, PN, c=None, *, costate: bool = False,
+                stop: bool = False) -> LQBackward:
     """The backward sweep of :func:`lq_solve` (its arguments): the gains and the value at stage 0,
     with ``costate`` (static) every stage's ``P_k``, ``r_k`` too.  The free-parameter LQ
     (:func:`pronto_jax.core.free.augmented_lq`) runs it on the augmented state ``(z, δθ)`` and takes
-    its ``δθ`` from ``P_0``, ``r_0`` before the forward sweep."""
+    its ``δθ`` from ``P_0``, ``r_0`` before the forward sweep.  ``stop`` (static): the stages
+    before the first ``Quu`` that is not positive definite (going backward) are not computed (their
+    gains 0, ``ok`` False): a sweep that fails costs only the stages it took to fail."""
     affine = c is not None
 
     def back(carry, inp):
+        if not stop:
+            return _back(carry, inp)
+        P, r, ok = carry
+        N_out = jax.eval_shape(_back, carry, inp)[1]
+        failed = lambda: ((P, r, ok), jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), N_out))  # noqa: E731
+        return jax.lax.cond(ok, lambda: _back(carry, inp), failed)
+
+    def _back(carry, inp):
         P, r, ok = carry
         A_k, B_k, Q_k, S_k, R_k, gx_k, gu_k = inp[:7]
         rc = r + mv(P, inp[7]) if affine else r
@@ -112,7 +123,8 @@ def lq_forward(A, B, K, k, z0=None, c=None):
     return jnp.concatenate([z, zN[None]]), v
 
 
-def lq_solve(A, B, Q, S, R, gx, gu, gN, PN, c=None, z0=None, *, costate: bool = False) -> LQSolution:
+def lq_solve(A, B, Q, S, R, gx, gu, gN, PN, c=None, z0=None, *, costate: bool = False,
+             stop: bool = False) -> LQSolution:
     """The LQ problem of the Newton step and of the sensitivities: one Riccati sweep.
 
     Minimise ``Σ_k ½(z,v)ᵀ[[Q,S],[Sᵀ,R]](z,v) + gxᵀz + guᵀv + ½z_NᵀP_N z_N + g_Nᵀz_N``
@@ -124,15 +136,16 @@ def lq_solve(A, B, Q, S, R, gx, gu, gN, PN, c=None, z0=None, *, costate: bool = 
     return ``p_k = ∂V_k/∂z_k = P_k z_k + r_k`` (the reverse-mode sensitivity needs it; the
     solve loop does not, and its program keeps no ``P_k``, ``r_k`` then).
     """
-    b = lq_backward(A, B, Q, S, R, gx, gu, gN, PN, c, costate=costate)
+    b = lq_backward(A, B, Q, S, R, gx, gu, gN, PN, c, costate=costate, stop=stop)
     z, v = lq_forward(A, B, b.K, b.k, z0, c)
     p = jax.vmap(mv)(b.P, z) + b.r if costate else None
     return LQSolution(z, v, p, b.ok)
 
 
-def lq_direction(A, B, Q, S, R, hlx, hlu, mx, PN) -> Direction:
-    """The descent LQ problem (:func:`lq_solve` with ``c = 0``, ``z0 = 0``) and its slope ``Dh·ζ``."""
-    s = lq_solve(A, B, Q, S, R, hlx, hlu, mx, PN)
+def lq_direction(A, B, Q, S, R, hlx, hlu, mx, PN, *, stop: bool = False) -> Direction:
+    """The descent LQ problem (:func:`lq_solve` with ``c = 0``, ``z0 = 0``) and its slope ``Dh·ζ``
+    (``stop``: :func:`lq_backward`'s)."""
+    s = lq_solve(A, B, Q, S, R, hlx, hlu, mx, PN, stop=stop)
     slope = jnp.sum(hlx * s.z[:-1]) + jnp.sum(hlu * s.v) + mx @ s.z[-1]
     return Direction(s.z, s.v, slope, s.ok)
 
@@ -151,18 +164,13 @@ DIRECTION_NAMES = ("newton", "regularized_newton", "gauss_newton", "first_order"
 #: Levenberg-Marquardt shifts tried per iteration: mu, 10 mu, 100 mu, 1000 mu.
 SHIFT_TRIES = 4
 SHIFT_MIN, SHIFT_MAX = 1e-6, 1e6
-#: Problems of at least this many states (fleets of four Medusas or more) skip plain Newton at an
-#: iteration whose shift ``mu`` is above :data:`SKIP_NEWTON_ABOVE` (the last one needed a shift
-#: above ten times that: the solver starts the next at a tenth of the shift that worked) and try
-#: the shifts half a decade up (``√10 mu`` first).  There the LQ sweep (n³) is a large part of an
-#: iteration, and plain Newton after a large shift seldom survives: ten vehicles crossing on a
-#: circle (n = 60, N = 250) tried it and failed in 100 of 114 iterations, 2.85 sweeps an
-#: iteration; with this 1.63 (110 iterations, the same optimum to 3e-7; the coarse solve 21.5 ->
-#: 15.0 s of CPU, BENCHMARKS.md).  A single vehicle (n = 6) keeps Newton first: Example 1's and 2's plain
-#: Newton succeeds after shifts of 1 often enough that skipping it costs iterations (26 -> 30
-#: and 30 -> 36 iterations measured), and its sweep is cheap.
-SKIP_NEWTON_STATES = 24
-SKIP_NEWTON_ABOVE = 1e-2
+#: Problems of at least this many states (fleets of four Medusas or more) stop a descent tier's
+#: backward sweep at its first ``Quu`` that is not positive definite (:func:`lq_backward`'s
+#: ``stop``): there the sweep (n³ a stage) is a large part of an iteration and most iterations try
+#: tiers that fail (ten vehicles crossing on a circle, n = 60: 2.85 sweeps an iteration, plain
+#: Newton failing in 100 of 114).  The tiers, their order and every direction taken are the same;
+#: a single vehicle keeps the plain scan (nothing to gain: its sweep is cheap).
+STOP_SWEEP_STATES = 24
 
 
 def descent_direction(A, B, W, WN, hlx, hlu, mx, hQr, hRr, Pr1, Wl=None, mu=1e-2):
@@ -178,29 +186,23 @@ def descent_direction(A, B, W, WN, hlx, hlu, mx, hQr, hRr, Pr1, Wl=None, mu=1e-2
        barrier curvature kept) plus the regulator weights.
     4. First order: ``diag(h Q_r, h R_r)``, ``P_r1``; always a descent direction.
 
-    A problem of at least :data:`SKIP_NEWTON_STATES` states whose last iteration needed a shift
-    above ``10 SKIP_NEWTON_ABOVE`` (``mu > SKIP_NEWTON_ABOVE``) skips tier 1 and tries the shifts
-    half a decade up, ``√10 mu, 10√10 mu, …`` (:func:`tier`'s ``offset``): see
-    :data:`SKIP_NEWTON_STATES`.
-
     Returns ``(Direction, kind, mu_used)``, ``kind`` a :class:`DirectionKind`.
     """
     n = A.shape[-1]
     Wl = jnp.zeros_like(W) if Wl is None else Wl
     first = jnp.zeros_like(W).at[:, :n, :n].set(hQr).at[:, n:, n:].set(hRr)
     mu = jnp.clip(jnp.asarray(mu, W.dtype), SHIFT_MIN, SHIFT_MAX)
-    skip = (mu > SKIP_NEWTON_ABOVE) if n >= SKIP_NEWTON_STATES else None  # n is static
-    offset = 0.0 if skip is None else jnp.where(skip, 0.5, 0.0)
 
     def solve_lq(attempt):
         # one LQ solver in the compiled program, its weights picked by the attempt
-        Wt, WNt = tier_weights(*tier(attempt, mu, offset), W, WN, Wl, first, Pr1)
-        return lq_direction(A, B, Wt[:, :n, :n], Wt[:, :n, n:], Wt[:, n:, n:], hlx, hlu, mx, WNt)
+        Wt, WNt = tier_weights(*tier(attempt, mu), W, WN, Wl, first, Pr1)
+        return lq_direction(A, B, Wt[:, :n, :n], Wt[:, :n, n:], Wt[:, n:, n:], hlx, hlu, mx, WNt,
+                            stop=n >= STOP_SWEEP_STATES)
 
     N, m = A.shape[0], B.shape[-1]
     none = Direction(jnp.zeros((N + 1, n), W.dtype), jnp.zeros((N, m), W.dtype), jnp.zeros((), W.dtype),
                      jnp.array(False))
-    return first_usable(solve_lq, mu, none, skip=skip, offset=offset)
+    return first_usable(solve_lq, mu, none)
 
 
 def tier_weights(kind, shift, W, WN, Wl, first, Pr1):
@@ -216,24 +218,23 @@ def tier_weights(kind, shift, W, WN, Wl, first, Pr1):
     return Wt, WNt
 
 
-def tier(attempt, mu, offset=0.0):
+def tier(attempt, mu):
     """``(kind, shift)`` of attempt 0 … ``SHIFT_TRIES + 2`` of the descent tiers: Newton, then
-    Newton shifted by ``mu, 10 mu, …`` (times ``10**offset``), then Gauss-Newton, then first order."""
+    Newton shifted by ``mu, 10 mu, …``, then Gauss-Newton, then first order."""
     kind = jnp.where(attempt == 0, DirectionKind.NEWTON,
                      jnp.where(attempt <= SHIFT_TRIES, DirectionKind.REGULARIZED,
                                jnp.where(attempt == SHIFT_TRIES + 1, DirectionKind.GAUSS_NEWTON,
                                          DirectionKind.FIRST_ORDER)))
-    shift = mu * 10.0 ** (jnp.clip(attempt - 1, 0, SHIFT_TRIES - 1) + offset)
+    shift = mu * 10.0 ** jnp.clip(attempt - 1, 0, SHIFT_TRIES - 1)
     return kind, shift
 
 
-def first_usable(solve_lq, mu, none=None, *, skip=None, offset=0.0):
+def first_usable(solve_lq, mu, none=None):
     """The first tier whose direction ``solve_lq(attempt)`` is a descent direction (every
     ``Quu`` positive definite, a finite negative slope); ``(direction, kind, shift)``.
     ``none``: a direction of ``solve_lq``'s shapes to start the loop with (its values are never
     used); by default zeros of the shapes ``jax.eval_shape`` finds, which traces the LQ solve
-    once more.  ``skip`` (a traced bool, or None): start at attempt 1 (plain Newton not tried);
-    ``offset``: :func:`tier`'s, for the shift reported."""
+    once more."""
 
     def usable(d):
         return d.ok & (d.slope < 0) & jnp.isfinite(d.slope)
@@ -252,7 +253,6 @@ def first_usable(solve_lq, mu, none=None, *, skip=None, offset=0.0):
     if none is None:
         shapes = jax.eval_shape(solve_lq, jnp.array(0))
         none = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
-    start = jnp.array(-1) if skip is None else jnp.where(skip, 0, -1)  # attempt 0 holds none: not usable
-    attempt, direction = jax.lax.while_loop(cond, body, (start, none))
-    kind, shift = tier(attempt, mu, offset)
+    attempt, direction = jax.lax.while_loop(cond, body, (jnp.array(-1), none))
+    kind, shift = tier(attempt, mu)
     return direction, kind, shift
