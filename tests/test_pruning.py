@@ -50,11 +50,11 @@ def test_no_pruning_is_the_plain_solve_and_records_every_stage(plain):
 
 def test_a_stage_above_its_ceiling_stops_the_solve_there(plain):
     sc = np.asarray(plain.history.stage_cost)
-    nan_x = np.full((REFS, 4, PROB.N + 1, 2), np.nan)
+    nan_x, nan_c = np.full((REFS, 4, PROB.N + 1, 2), np.nan), np.full((REFS, 4), np.nan)
     for s in range(3):  # the last stage is never pruned for its cost
         below = np.full(4, np.inf)
         below[s] = sc[s] - 1e-9 * abs(sc[s])
-        cut = SOLVE(PROB, _guess(0.1), core.Pruning(below, nan_x, np.ones(2)))
+        cut = SOLVE(PROB, _guess(0.1), core.Pruning(below, nan_x, nan_c, np.ones(2)))
         assert cut.status_name == "pruned" and not bool(cut.converged)
         # the same iterations as the plain solve up to the end of stage s, and its iterate there
         assert int(cut.iterations) == sum(_stage_iterations(plain)[: s + 1])
@@ -63,43 +63,52 @@ def test_a_stage_above_its_ceiling_stops_the_solve_there(plain):
         assert float(cut.eps) == float(OPTS.schedules(True)[0][s])
         # just above: not pruned
         above = np.where(np.isfinite(below), sc + 1e-6 * np.abs(sc), np.inf)
-        ok = SOLVE(PROB, _guess(0.1), core.Pruning(above, nan_x, np.ones(2)))
+        ok = SOLVE(PROB, _guess(0.1), core.Pruning(above, nan_x, nan_c, np.ones(2)))
         assert ok.status_name == "converged" and int(ok.iterations) == int(plain.iterations)
     last = np.full(4, -np.inf)  # every ceiling below every cost: the first stage's end stops it
-    cut = SOLVE(PROB, _guess(0.1), core.Pruning(last, nan_x, np.ones(2)))
+    cut = SOLVE(PROB, _guess(0.1), core.Pruning(last, nan_x, nan_c, np.ones(2)))
     assert int(cut.iterations) == _stage_iterations(plain)[0]
 
 
-def test_an_iterate_that_comes_to_a_reference_stops(plain):
+def test_a_stage_that_ends_at_a_reference_stops(plain):
+    """From another guess to the same optimum: its first stage ends at the plain solve's point
+    (within the distance, at its cost): stopped there, with that stage's iterations."""
     near = 0.05  # rad and rad/s
     x = np.full((REFS, 4, PROB.N + 1, 2), np.nan)
+    cost = np.full((REFS, 4), np.nan)
     x[1] = np.asarray(plain.history.stage_x)  # the second reference slot; the first empty
+    cost[1] = np.asarray(plain.history.stage_cost)
     free = SOLVE(PROB, _guess(0.6), core.no_pruning(PROB, OPTS, REFS))
     assert free.status_name == "converged"
     np.testing.assert_allclose(np.asarray(free.x), np.asarray(plain.x), atol=1e-5)  # the same optimum
-    cut = SOLVE(PROB, _guess(0.6), core.Pruning(np.full(4, np.inf), x, np.full(2, 1.0 / near)))
-    assert cut.status_name == "pruned" and int(cut.iterations) < int(free.iterations)
-    # where it stopped, its iterate is within reach of the reference at its stage, and it is the
-    # unpruned solve's iterate of that iteration (its stage from the ε it stopped at)
-    s = int(np.flatnonzero(np.asarray(OPTS.schedules(True)[0]) == float(cut.eps))[0])
-    assert np.max(np.abs(np.asarray(cut.x) - x[1, s])) < near
-    # a reference elsewhere (shifted by 1 rad), or a scale of zeros (nothing compared): no pruning
-    far = SOLVE(PROB, _guess(0.6), core.Pruning(np.full(4, np.inf), x + 1.0, np.full(2, 1.0 / near)))
-    blind = SOLVE(PROB, _guess(0.6), core.Pruning(np.full(4, np.inf), x, np.zeros(2)))
-    for sol in (far, blind):
+    # its first stage ends at the plain solve's first stage end: the reference is that point
+    fx, fc = np.asarray(free.history.stage_x), np.asarray(free.history.stage_cost)
+    assert np.max(np.abs(fx[0] - x[1, 0])) < near and abs(fc[0] - cost[1, 0]) <= 1e-3 * abs(fc[0])
+    cut = SOLVE(PROB, _guess(0.6), core.Pruning(np.full(4, np.inf), x, cost, np.full(2, 1.0 / near)))
+    assert cut.status_name == "pruned"
+    assert int(cut.iterations) == _stage_iterations(free)[0]
+    np.testing.assert_allclose(np.asarray(cut.x), fx[0], rtol=0, atol=1e-10)
+    # a reference elsewhere (shifted by 1 rad), at another cost, or a scale of zeros (nothing
+    # compared): no pruning
+    for pr in (core.Pruning(np.full(4, np.inf), x + 1.0, cost, np.full(2, 1.0 / near)),
+               core.Pruning(np.full(4, np.inf), x, cost * 1.01, np.full(2, 1.0 / near)),
+               core.Pruning(np.full(4, np.inf), x, cost, np.zeros(2))):
+        sol = SOLVE(PROB, _guess(0.6), pr)
         assert sol.status_name == "converged" and int(sol.iterations) == int(free.iterations)
 
 
 def test_bad_pruning_names_the_field():
-    x = np.full((REFS, 4, PROB.N + 1, 2), np.nan)
+    x, c = np.full((REFS, 4, PROB.N + 1, 2), np.nan), np.full((REFS, 4), np.nan)
     with pytest.raises(ValueError, match="pruning.ceiling"):
-        core.solve(PROB, _guess(0.1), pruning=core.Pruning(np.zeros(3), x, np.ones(2)))
-    with pytest.raises(ValueError, match="pruning.x"):
-        core.solve(PROB, _guess(0.1), pruning=core.Pruning(np.zeros(4), x[:, :, :-1], np.ones(2)))
+        core.solve(PROB, _guess(0.1), pruning=core.Pruning(np.zeros(3), x, c, np.ones(2)))
+    with pytest.raises(ValueError, match="pruning.x:"):
+        core.solve(PROB, _guess(0.1), pruning=core.Pruning(np.zeros(4), x[:, :, :-1], c, np.ones(2)))
+    with pytest.raises(ValueError, match="pruning.x_cost"):
+        core.solve(PROB, _guess(0.1), pruning=core.Pruning(np.zeros(4), x, c[:1], np.ones(2)))
     with pytest.raises(ValueError, match="pruning.scale"):
-        core.solve(PROB, _guess(0.1), pruning=core.Pruning(np.zeros(4), x, np.ones(3)))
+        core.solve(PROB, _guess(0.1), pruning=core.Pruning(np.zeros(4), x, c, np.ones(3)))
     with pytest.raises(ValueError, match="pruning: expected"):
-        core.solve(PROB, _guess(0.1), pruning=(np.zeros(4), x, np.ones(2)))
+        core.solve(PROB, _guess(0.1), pruning=(np.zeros(4), x, c, np.ones(2)))
 
 
 # -- a multi-start's sweep ------------------------------------------------------------------------

@@ -67,11 +67,14 @@ class Pruning(NamedTuple):
       above its ceiling stops the solve there (the start is clearly costlier than a start solved
       before it at the same barrier parameters).
     - ``x (R, S, N+1, n)``: the stage-end iterates (``History.stage_x``) of up to ``R`` starts
-      already solved, NaN where none; ``scale (n,)``: per state, the reciprocal of a distance
-      (0: the state is not compared).  An iterate of stage ``s`` within 1 of ``x[r, s]`` in
-      ``max_k,i |scale_i (x_ki − x[r, s, k, i])|`` stops the solve: it has come to a stationary
-      point of the same barrier problem that a start already reached, and the continuation from
-      there is the one that start took.
+      already solved, NaN where none, and ``x_cost (R, S)`` their costs there
+      (``History.stage_cost``); ``scale (n,)``: per state, the reciprocal of a distance (0: the
+      state is not compared).  A stage before the last that ends within 1 of ``x[r, s]`` in
+      ``max_k,i |scale_i (x_ki − x[r, s, k, i])|`` and at its cost (to :data:`SAME_COST`) stops
+      the solve: it has come to the stationary point of the same barrier problem that a start
+      already reached, and the continuation from there is the one that start took.  Only at
+      the stage's end: an iterate on its way can pass that close to another start's point and
+      still go on to a better one (a fleet of ten crossing a circle).
 
     A stopped solve ends ``Status.PRUNED`` with the iterate and cost where it stopped.
     :func:`no_pruning` prunes nothing.
@@ -79,14 +82,21 @@ class Pruning(NamedTuple):
 
     ceiling: jax.Array
     x: jax.Array
+    x_cost: jax.Array
     scale: jax.Array
+
+
+#: A stage end at a reference's point costs what the reference did there to this (relative to
+#: ``max(1, |cost|)``): both are stationary points of the same barrier problem (:class:`Pruning`).
+SAME_COST = 1e-3
 
 
 def no_pruning(problem: Problem, options: Options, refs: int) -> Pruning:
     """The :class:`Pruning` that prunes nothing, with room for ``refs`` reference starts (the
     shapes of a multi-start's pruning: a plan's own solve then runs the multi-start's program)."""
     S, N, n = int(options.barrier_stages), int(problem.N), int(problem.n_states)
-    return Pruning(np.full(S, np.inf), np.full((refs, S, N + 1, n), np.nan), np.zeros(n))
+    return Pruning(np.full(S, np.inf), np.full((refs, S, N + 1, n), np.nan), np.full((refs, S), np.nan),
+                   np.zeros(n))
 
 
 class _Config(NamedTuple):
@@ -121,6 +131,7 @@ class _Data(NamedTuple):
     theta0: jax.Array  # (p,) the free parameters' start (Problem.free; (0,) without)
     prune_cost: jax.Array  # (S,) a stage (not the last) that ends with its cost above this stops the solve
     prune_x: jax.Array  # (R, S, N+1, n) stage-end iterates of starts already solved (NaN: none)
+    prune_x_cost: jax.Array  # (R, S) their costs there
     prune_scale: jax.Array  # (n,) an iterate within 1 of prune_x[r, stage] in max |scale (x − prune_x)| stops
 
 
@@ -469,15 +480,17 @@ def _pass(c: _Solve, s: _LoopState) -> _LoopState:
 
 
 def _pruned(c: _Solve, s: _LoopState, ls: LineSearchResult, advance, iterate):
-    """Early pruning (:class:`Pruning`): the stage ended above its ceiling, or the stepped
-    iterate came within reach of a reference start's iterate at the end of this stage."""
+    """Early pruning (:class:`Pruning`): the stage ended above its ceiling, or at a reference
+    start's point at the end of this stage (within reach of it, at its cost)."""
     data = c.data
     above = advance & (ls.cost > data.prune_cost[s.stage])
     ref = data.prune_x[:, s.stage]  # (R, N+1, n)
-    there = jnp.all(jnp.isfinite(ref), axis=(1, 2))  # NaN: no reference (NaN is not compared: XLA's
-    ref = jnp.where(there[:, None, None], ref, 0.0)  # max reductions need not propagate it)
+    ref_cost = data.prune_x_cost[:, s.stage]  # (R,)
+    there = jnp.all(jnp.isfinite(ref), axis=(1, 2)) & jnp.isfinite(ref_cost)  # NaN: no reference (NaN
+    ref = jnp.where(there[:, None, None], ref, 0.0)  # is not compared: XLA's max need not propagate it)
     dist = jnp.max(jnp.abs(data.prune_scale * (ls.x[None] - ref)), axis=(1, 2))
-    return above | (iterate & jnp.any(there & (dist < 1.0)) & jnp.any(data.prune_scale > 0))
+    same = jnp.abs(ls.cost - jnp.where(there, ref_cost, 0.0)) <= SAME_COST * jnp.maximum(1.0, jnp.abs(ls.cost))
+    return above | (advance & jnp.any(there & (dist < 1.0) & same) & jnp.any(data.prune_scale > 0))
 
 
 def _empty_history(max_iter: int) -> History:
@@ -652,18 +665,22 @@ def _pruning_data(problem: Problem, pruning: Optional[Pruning], S: int, stages: 
     N, n = int(problem.N), int(problem.n_states)
     if pruning is None:
         return dict(prune_cost=jnp.full((S,), jnp.inf), prune_x=jnp.full((0, S, N + 1, n), jnp.nan),
-                    prune_scale=jnp.zeros((n,)))
+                    prune_x_cost=jnp.full((0, S), jnp.nan), prune_scale=jnp.zeros((n,)))
     if not isinstance(pruning, Pruning):
         raise ValueError(f"pruning: expected a solver.Pruning, got {type(pruning).__name__}")
-    ceiling, x, scale = (jnp.asarray(a, dtype=float) for a in pruning)
+    ceiling, x, x_cost, scale = (jnp.asarray(a, dtype=float) for a in pruning)
     if ceiling.shape != (stages,):
         raise ValueError(f"pruning.ceiling: expected one number per barrier stage (Options.barrier_stages), "
                          f"shape ({stages},), got shape {ceiling.shape}")
     if x.ndim != 4 or x.shape[1:] != (stages, N + 1, n):
         raise ValueError(f"pruning.x: expected shape (R, {stages}, {N + 1}, {n}), got shape {x.shape}")
+    if x_cost.shape != x.shape[:2]:
+        raise ValueError(f"pruning.x_cost: expected shape {x.shape[:2]} (one cost per iterate of pruning.x), "
+                         f"got shape {x_cost.shape}")
     if scale.shape != (n,):
         raise ValueError(f"pruning.scale: expected shape ({n},), got shape {scale.shape}")
-    return dict(prune_cost=ceiling[stages - S:], prune_x=x[:, stages - S:], prune_scale=scale)
+    return dict(prune_cost=ceiling[stages - S:], prune_x=x[:, stages - S:], prune_x_cost=x_cost[:, stages - S:],
+                prune_scale=scale)
 
 
 def coarse_problem(problem: Problem, guess, c: int):

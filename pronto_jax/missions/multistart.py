@@ -483,8 +483,9 @@ COARSE_SWEEP_WORK = 2e7
 #: (measured: ocean_gyre's four starts, stage costs over their final costs spread 25 %, 4 % and
 #: 0.2 % at ε = 1, 0.1, 0.01; the margins are 60 %, 19 % and 6 %).
 PRUNE_MARGIN = 0.6
-#: A start whose iterate comes within this (m) of a solved start's at the end of the same stage,
-#: in every vehicle's position at every grid point, is stopped: it is headed for that start's plan.
+#: A start whose stage ends within this (m) of a solved start's at the end of the same stage, in
+#: every vehicle's position at every grid point, and at its cost (solver.SAME_COST), is stopped:
+#: it is headed for that start's plan.
 PRUNE_NEAR = 0.25
 #: Early pruning on (False: every start solved to the end, as before issue 33).
 PRUNING = True
@@ -502,12 +503,14 @@ def _cost_pruned(sol, pruning) -> bool:
     (its iterate within reach of a reference's at the stage it stopped in)."""
     sc = np.asarray(sol.history.stage_cost)
     stage = int(np.flatnonzero(np.isfinite(sc))[-1]) + len(pruning.ceiling) - len(sc)
-    ref = np.asarray(pruning.x)[:, stage]
-    there = np.all(np.isfinite(ref), axis=(1, 2))
+    ref, ref_cost = np.asarray(pruning.x)[:, stage], np.asarray(pruning.x_cost)[:, stage]
+    there = np.all(np.isfinite(ref), axis=(1, 2)) & np.isfinite(ref_cost)
     if not there.any():
         return True
     dist = np.max(np.abs(np.asarray(pruning.scale) * (np.asarray(sol.x)[None] - ref[there])), axis=(1, 2))
-    return not bool(np.any(dist < 1.0))
+    cost = float(sc[stage - (len(pruning.ceiling) - len(sc))])
+    same = np.abs(cost - ref_cost[there]) <= solver.SAME_COST * max(1.0, abs(cost))
+    return not bool(np.any((dist < 1.0) & same))
 
 
 def prune_margins(options) -> np.ndarray:
@@ -662,13 +665,14 @@ class _Sweep:
         ceiling = best + margin * np.maximum(np.abs(best), abs(raw))
         ceiling = np.where(np.isfinite(ceiling), ceiling, np.inf)
         ceiling[-1] = np.inf  # the last stage ends converged: nothing is pruned for its cost
-        x = np.array(pr.x)
+        x, x_cost = np.array(pr.x), np.array(pr.x_cost)
         for i, r in enumerate(ranked[:x.shape[0]]):
             x[i, S - r[2].shape[0]:] = r[2]
+            x_cost[i, S - r[3].shape[0]:] = r[3]
         scale = np.zeros(pr.scale.shape)
         pos = np.arange(self.mission.n_vehicles)[:, None] * build.NX + np.arange(2)[None]
         scale[pos.ravel()] = 1.0 / PRUNE_NEAR
-        return solver.Pruning(ceiling, x, scale)
+        return solver.Pruning(ceiling, x, x_cost, scale)
 
     def start_bits(self, start) -> np.ndarray:
         """The class bits (:func:`_class_bits`' layout) of the class a start was built in."""
