@@ -495,14 +495,7 @@ def rk_weighted_hessian(f, stages: Stages, u, t, h, params, tab: Tableau, q, blo
 
         def fx_t_mu(fz, mu):
             return jnp.einsum("bri,br->bi", fz[:, :, :NX], mu)
-    mus = [None] * s
-    for i in reversed(range(s)):
-        mu = h * float(tab.b[i]) * qq
-        for j in range(i + 1, s):
-            if tab.a[j, i] != 0.0:
-                mu = mu + (h * tab.a[j, i]) * fx_t_mu(stages.fz[j], mus[j])
-        mus[i] = mu
-    mu = jnp.stack(mus)
+    mu = _stage_adjoints(tab, h, qq, stages.fz, fx_t_mu)
 
     def weighted_f(z, ti, mu_i):
         return mu_i @ f(z[:n], z[n:], ti, params)
@@ -523,6 +516,20 @@ def rk_weighted_hessian(f, stages: Stages, u, t, h, params, tab: Tableau, q, blo
     H = jax.vmap(block_hessian)(z, tc, mu_dense)  # (s, nb, W, W)
     Wb = jnp.einsum("sbai,sbac,sbcj->bij", stages.J, H, stages.J)
     return _to_dense(Wb, lay.dense_zz)
+
+
+def _stage_adjoints(tab: Tableau, h, qq, fz, fx_t_mu):
+    """The RK stages' adjoints ``(s, …)`` of a costate ``qq`` (in the layout ``fx_t_mu`` takes):
+    ``μ_i = h b_i q + Σ_{j>i} h a_ji f_x(stage j)ᵀ μ_j``, from the last stage back."""
+    s = len(tab.b)
+    mus = [None] * s
+    for i in reversed(range(s)):
+        mu = h * float(tab.b[i]) * qq
+        for j in range(i + 1, s):
+            if tab.a[j, i] != 0.0:
+                mu = mu + (h * tab.a[j, i]) * fx_t_mu(fz[j], mus[j])
+        mus[i] = mu
+    return jnp.stack(mus)
 
 
 def _border_weighted_hessian(f, stages: Stages, u, t, h, params, tab: Tableau, q, lay: BorderLayout):
@@ -547,14 +554,7 @@ def _border_weighted_hessian(f, stages: Stages, u, t, h, params, tab: Tableau, q
         v = jnp.einsum("bri,br->bi", fz[:, :, :R], mu)  # (nb+1, R): columns in state slots
         return (v * own_rows).at[-1].add(jnp.sum(v, axis=0) * border_rows)
 
-    mus = [None] * s
-    for i in reversed(range(s)):
-        mu = h * float(tab.b[i]) * qq
-        for j in range(i + 1, s):
-            if tab.a[j, i] != 0.0:
-                mu = mu + (h * tab.a[j, i]) * fx_t_mu(stages.fz[j], mus[j])
-        mus[i] = mu
-    mu = jnp.stack(mus)
+    mu = _stage_adjoints(tab, h, qq, stages.fz, fx_t_mu)
 
     def weighted_f(z, ti, mu_i):
         return mu_i @ f(z[:n], z[n:], ti, params)
