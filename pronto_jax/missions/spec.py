@@ -372,8 +372,11 @@ class Tuning:
     full grid from the start.  cull_distance: in a fleet, a pair of vehicles whose default
     guess paths never come within this many ``vehicle_distance`` of each other (at the same
     times) is no constraint of the solve; the plan is checked with every pair, and solved again
-    with every pair when it brings a culled pair close (:mod:`pronto_jax.missions.fleet`); 0
-    constrains every pair.
+    with every pair when it brings a culled pair close (:mod:`pronto_jax.missions.fleet`); the
+    same for an obstacle whose centre stays more than this many of its safety radii from every
+    guess path and straight route (and that the multi-start makes no decision of): no
+    constraint, the plan checked against it and solved again with every obstacle when it comes
+    close (:func:`pronto_jax.missions.fleet.solve_culled`); 0 constrains every pair and obstacle.
     """
 
     terminal_position: float = 100.0
@@ -394,7 +397,7 @@ class Tuning:
     time_yaw_rate_weight: float = 1.0
     time_alignment_weight: float = 0.3
     coarse: int = 5
-    cull_distance: float = 3.0  # pairs whose guess paths stay this many D_v apart are no constraint (0: off)
+    cull_distance: float = 3.0  # pairs this many D_v apart, obstacles this many safety radii off: no constraint (0: off)
 
     def __post_init__(self):
         for name in ("terminal_position", "terminal_heading", "energy_weight", "time_energy_weight",
