@@ -467,8 +467,8 @@ def _pass(c: _Solve, s: _LoopState) -> _LoopState:
     pruned = _pruned(c, s, ls, advance, iterate)
     stage, J = jnp.where(pruned, s.stage, stage), jnp.where(pruned, ls.cost, J)
     ended = advance | pruned  # the stage's last iterate: recorded
-    stage_x = jnp.where(ended, s.stage_x.at[s.stage].set(ls.x), s.stage_x)
-    stage_cost = jnp.where(ended, s.stage_cost.at[s.stage].set(ls.cost), s.stage_cost)
+    stage_x = s.stage_x.at[s.stage].set(jnp.where(ended, ls.x, s.stage_x[s.stage]))  # one row, not a select
+    stage_cost = s.stage_cost.at[s.stage].set(jnp.where(ended, ls.cost, s.stage_cost[s.stage]))  # of the whole
     tighten = s.tighten + tightening
     J = jnp.where(tightening, c.d.cost(ls.x, ls.u, eps, delta * TIGHTEN), J)
     x, status, it, done, phase = _control(c, s, test, ls, need_step, iterate, projecting, tightening, pruned)

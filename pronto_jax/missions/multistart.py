@@ -499,18 +499,12 @@ SPARE = 1
 
 
 def _cost_pruned(sol, pruning) -> bool:
-    """Whether a pruned solve stopped for its cost (above its stage's ceiling), not as a duplicate
-    (its iterate within reach of a reference's at the stage it stopped in)."""
+    """Whether a pruned solve stopped for its cost, not as a duplicate: both are decided where a
+    stage ends (solver._pruned), so the stage it stopped at ended above its ceiling."""
     sc = np.asarray(sol.history.stage_cost)
-    stage = int(np.flatnonzero(np.isfinite(sc))[-1]) + len(pruning.ceiling) - len(sc)
-    ref, ref_cost = np.asarray(pruning.x)[:, stage], np.asarray(pruning.x_cost)[:, stage]
-    there = np.all(np.isfinite(ref), axis=(1, 2)) & np.isfinite(ref_cost)
-    if not there.any():
-        return True
-    dist = np.max(np.abs(np.asarray(pruning.scale) * (np.asarray(sol.x)[None] - ref[there])), axis=(1, 2))
-    cost = float(sc[stage - (len(pruning.ceiling) - len(sc))])
-    same = np.abs(cost - ref_cost[there]) <= solver.SAME_COST * max(1.0, abs(cost))
-    return not bool(np.any((dist < 1.0) & same))
+    ceiling = np.asarray(pruning.ceiling)[len(pruning.ceiling) - len(sc):]
+    stage = int(np.flatnonzero(np.isfinite(sc))[-1])
+    return bool(sc[stage] > ceiling[stage])
 
 
 def prune_margins(options) -> np.ndarray:
